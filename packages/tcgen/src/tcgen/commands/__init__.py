@@ -1,0 +1,1 @@
+"""Subcommands of the `tcgen` CLI, one module each."""

@@ -1,0 +1,127 @@
+"""Generator configuration: every knob that changes the bytes of a sample, and its validation.
+
+One config plus (job_seed, scene_index) determines a sample completely; shard metadata,
+job manifests and the HTTP API all carry this object as a plain dict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+CAMERA_PRESETS: dict[str, dict[str, float]] = {
+    # fx, fy, cx, cy at the sensor's native depth resolution
+    "kinect_v1": {"width": 640, "height": 480, "fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5},
+    "kinect_v2": {"width": 512, "height": 424, "fx": 365.5, "fy": 365.5, "cx": 255.5, "cy": 211.5},
+    "realsense": {"width": 848, "height": 480, "fx": 424.0, "fy": 424.0, "cx": 423.5, "cy": 239.5},
+}
+NOISE_MODELS = ("none", "gaussian", "kinect")
+RENDERERS = ("egl", "pybullet")
+MIN_PARTS, MAX_PARTS = 2, 6
+MIN_SIDE, MAX_SIDE = 32, 4096
+
+
+class ConfigError(ValueError):
+    """A config value the generator cannot do; `field` names the offending key."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    parts: tuple[int, int] = (3, 6)
+    camera: str = "kinect_v1"
+    resolution: tuple[int, int] | None = None  # (width, height); None = the camera's own
+    noise: str = "kinect"
+    meshes: str | None = None  # directory of user meshes (OBJ, STL, PLY, GLB)
+    margin: float = 0.05  # lead of the target pair's fitness over the runner-up
+    renderer: str = "egl"
+
+    def __post_init__(self) -> None:
+        lo, hi = self.parts
+        if not (MIN_PARTS <= lo <= hi <= MAX_PARTS):
+            raise ConfigError(
+                "parts", f"{lo}-{hi} is not a range within {MIN_PARTS}-{MAX_PARTS}"
+            )
+        if self.camera not in CAMERA_PRESETS:
+            raise ConfigError(
+                "camera", f"unknown camera {self.camera!r}; one of {', '.join(CAMERA_PRESETS)}"
+            )
+        if self.resolution is not None:
+            w, h = self.resolution
+            if not (MIN_SIDE <= w <= MAX_SIDE and MIN_SIDE <= h <= MAX_SIDE):
+                raise ConfigError(
+                    "resolution", f"{w}x{h} is outside {MIN_SIDE}..{MAX_SIDE} pixels a side"
+                )
+        if self.noise not in NOISE_MODELS:
+            raise ConfigError(
+                "noise", f"unknown noise model {self.noise!r}; one of {', '.join(NOISE_MODELS)}"
+            )
+        if self.renderer not in RENDERERS:
+            raise ConfigError(
+                "renderer", f"unknown renderer {self.renderer!r}; one of {', '.join(RENDERERS)}"
+            )
+        if not 0.0 <= self.margin < 1.0:
+            raise ConfigError("margin", f"{self.margin} is outside [0, 1)")
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the rendered images."""
+        preset = CAMERA_PRESETS[self.camera]
+        return self.resolution or (int(preset["width"]), int(preset["height"]))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["parts"] = list(self.parts)
+        d["resolution"] = list(self.resolution) if self.resolution else None
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GeneratorConfig:
+        """Build from a plain dict (JSON, HTTP); unknown keys are an error, not ignored."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        for key in d:
+            if key not in known:
+                raise ConfigError(key, f"unknown config key; known keys: {', '.join(sorted(known))}")
+        kw = dict(d)
+        try:
+            if "parts" in kw:
+                kw["parts"] = parse_parts(kw["parts"])
+            if kw.get("resolution") is not None:
+                kw["resolution"] = parse_resolution(kw["resolution"])
+        except (TypeError, ValueError) as e:
+            if isinstance(e, ConfigError):
+                raise
+            raise ConfigError(next(k for k in ("parts", "resolution") if k in kw), str(e)) from e
+        return cls(**kw)
+
+
+def parse_parts(value: Any) -> tuple[int, int]:
+    """'3-6', '4', [3, 6] or (3, 6) -> (3, 6)."""
+    if isinstance(value, str):
+        lo, _, hi = value.partition("-")
+        try:
+            return int(lo), int(hi or lo)
+        except ValueError:
+            raise ConfigError("parts", f"{value!r} is not a range like 3-6") from None
+    if isinstance(value, int):
+        return value, value
+    lo, hi = value
+    return int(lo), int(hi)
+
+
+def parse_resolution(value: Any) -> tuple[int, int]:
+    """'640x480' or [640, 480] -> (640, 480)."""
+    if isinstance(value, str):
+        w, sep, h = value.lower().partition("x")
+        try:
+            if not sep:
+                raise ValueError
+            return int(w), int(h)
+        except ValueError:
+            raise ConfigError("resolution", f"{value!r} is not WIDTHxHEIGHT") from None
+    w, h = value
+    return int(w), int(h)
