@@ -14,12 +14,14 @@ from dataclasses import dataclass, field
 import manifold3d as m3d
 import numpy as np
 
+from ..geometry import rotation_between
+
 CIRCLE_SEGMENTS = 24
 
 
 def to_arrays(solid: m3d.Manifold) -> tuple[np.ndarray, np.ndarray]:
     """(vertices float64 (N, 3), faces int64 (M, 3)) of a manifold."""
-    mesh = solid.to_mesh()
+    mesh = solid.to_mesh64()  # double precision: cut faces must lie on their plane to 1e-7
     return np.asarray(mesh.vert_properties[:, :3], dtype=np.float64), np.asarray(
         mesh.tri_verts, dtype=np.int64
     )
@@ -114,6 +116,30 @@ class Builder:
 
     def sphere(self, radius: float, center=(0, 0, 0), segments: int = 16) -> Builder:
         return self._add(m3d.Manifold.sphere(float(radius), segments), None, center)
+
+    def ellipsoid(self, radii, center=(0, 0, 0), segments: int = 16) -> Builder:
+        """An axis-aligned ellipsoid (a squashed sphere: spoon and ladle bowls, still convex)."""
+        solid = m3d.Manifold.sphere(1.0, segments).scale(tuple(map(float, radii)))
+        return self._add(solid, None, center)
+
+    def rod(
+        self,
+        start,
+        end,
+        radius: float,
+        radius_end: float | None = None,
+        segments: int = CIRCLE_SEGMENTS,
+    ) -> Builder:
+        """A cylinder (or frustum) from point `start` to point `end`, for bars off the axes."""
+        a, b = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+        solid = m3d.Manifold.cylinder(
+            float(np.linalg.norm(b - a)),
+            float(radius),
+            float(radius if radius_end is None else radius_end),
+            segments,
+            True,
+        )
+        return self._add(solid, rotation_between(np.array([0.0, 0, 1]), b - a), (a + b) / 2)
 
     def hull_of(self, points: np.ndarray) -> Builder:
         """Any convex solid, given by points on it (wedges, blades, spoon bowls)."""
