@@ -1,0 +1,510 @@
+"""Local, parallel, resumable generation of a job: N samples into shards in one directory.
+
+`run_job` is what `tcgen shard`, the HTTP service and a future Ray backend call. The unit of
+work is one sample: a worker process calls the sample function for scene k, encodes and
+zstd-compresses it into an MCAP chunk (`make_encoded_sample`) and sends those bytes back; the
+parent only appends chunks in scene order, closes each shard (fsync, rename) and then records
+it in the manifest. Workers never touch the disk, so a killed job leaves at most one hidden
+temporary file, which the next run deletes before redoing that shard.
+
+Workers are separate processes started with 'spawn' (the generator holds an OpenGL context,
+which must not be forked), recycled after a bounded number of samples so memory stays flat,
+and replaced if they die; a sample that kills two workers fails the job.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import importlib
+import multiprocessing as mp
+import os
+import signal
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any
+
+from .config import GeneratorConfig
+from .sample import SCHEMA_VERSION, Sample
+from .shards.manifest import Manifest, ShardEntry, plan_shards
+from .shards.writer import (
+    DEFAULT_ZSTD_LEVEL,
+    EncodedSample,
+    ShardWriter,
+    encode_sample,
+    shard_metadata,
+)
+from .version import __version__
+
+SampleFn = Callable[[GeneratorConfig, int, int], Sample]
+DEFAULT_SAMPLE_FN = "tcgen.generate:generate_sample"
+DEFAULT_RECYCLE_AFTER = 500  # samples per worker process before it is replaced
+PREFETCH = 2  # tasks queued per worker, so it never waits for the parent
+LOCK_NAME = ".tcgen.lock"
+THREAD_VARS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+class JobError(RuntimeError):
+    """A job cannot start or cannot go on; the message says why and what to do."""
+
+
+class JobMismatchError(JobError):
+    """The directory already holds a different job (config, seed, n, shard size or version)."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where a job stands; `done` counts generated samples, including those kept from before."""
+
+    done: int
+    total: int
+    shards_done: int
+    shards_total: int
+    generated: int  # by this run
+    elapsed: float  # seconds, this run
+
+
+@dataclass
+class JobResult:
+    state: str  # "succeeded" or "cancelled"
+    manifest: Manifest
+    out_dir: Path
+    generated: int
+    seconds: float
+
+
+# --- the unit of work ------------------------------------------------------------------------
+
+
+def resolve_sample_fn(spec: str | SampleFn) -> SampleFn:
+    """A callable from 'module:function', or the callable itself."""
+    if callable(spec):
+        return spec
+    module, _, name = spec.partition(":")
+    fn = importlib.import_module(module)
+    for part in name.split("."):
+        fn = getattr(fn, part)
+    return fn  # type: ignore[return-value]
+
+
+def make_encoded_sample(
+    fn: SampleFn,
+    config: GeneratorConfig,
+    seed: int,
+    scene_index: int,
+    zstd_level: int = DEFAULT_ZSTD_LEVEL,
+) -> EncodedSample:
+    """Generate sample k and encode it into its shard chunk: all the CPU work of one sample."""
+    sample = fn(config, seed, scene_index)
+    if sample.scene_index != scene_index or sample.job_seed != seed:
+        raise ValueError(
+            f"asked for (seed {seed}, scene {scene_index}), got "
+            f"(seed {sample.job_seed}, scene {sample.scene_index})"
+        )
+    return encode_sample(sample, zstd_level)
+
+
+def _worker_main(
+    conn: Connection, fn_spec: str | SampleFn, config: dict[str, Any], seed: int, zstd_level: int
+) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    try:
+        fn = resolve_sample_fn(fn_spec)
+        cfg = GeneratorConfig.from_dict(config)
+    except BaseException:
+        conn.send(("fatal", -1, traceback.format_exc()))
+        return
+    while True:
+        try:
+            k = conn.recv()
+        except (EOFError, OSError):  # the parent is gone
+            return
+        if k is None:
+            return
+        try:
+            reply: tuple[str, int, Any] = (
+                "ok",
+                k,
+                make_encoded_sample(fn, cfg, seed, k, zstd_level),
+            )
+        except Exception:
+            reply = ("error", k, traceback.format_exc())
+        try:
+            conn.send(reply)
+        except (BrokenPipeError, OSError):
+            return
+
+
+# --- local worker processes ------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _environ(env: dict[str, str]) -> Iterator[None]:
+    """Set variables for a child about to be spawned (it copies the environment at start)."""
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class _Worker:
+    def __init__(self, ctx: Any, args: tuple[Any, ...], env: dict[str, str]) -> None:
+        parent, child = ctx.Pipe()
+        with _environ(env):
+            self.proc = ctx.Process(target=_worker_main, args=(child, *args), daemon=True)
+            self.proc.start()
+        child.close()
+        self.conn: Connection = parent
+        self.outstanding: deque[int] = deque()
+        self.sent = 0
+        self.retiring = False
+
+    def send(self, k: int | None) -> None:
+        self.conn.send(k)
+        if k is not None:
+            self.outstanding.append(k)
+            self.sent += 1
+
+
+class LocalBackend:
+    """`workers` spawned processes; submit scene indices, poll for encoded samples."""
+
+    def __init__(
+        self,
+        workers: int,
+        fn_spec: str | SampleFn,
+        config: GeneratorConfig,
+        seed: int,
+        zstd_level: int = DEFAULT_ZSTD_LEVEL,
+        recycle_after: int = DEFAULT_RECYCLE_AFTER,
+    ) -> None:
+        self.n_workers = workers
+        self.recycle_after = max(1, recycle_after)
+        self._ctx = mp.get_context("spawn")
+        self._args = (fn_spec, config.to_dict(), seed, zstd_level)
+        per = str(max(1, (os.cpu_count() or 1) // workers))
+        self._env = {v: per for v in THREAD_VARS if v not in os.environ}
+        self._workers: list[_Worker] = []
+        self._retry: deque[int] = deque()
+        self._crashes: dict[int, int] = {}
+        self.restarts = 0
+
+    @property
+    def outstanding(self) -> int:
+        return sum(len(w.outstanding) for w in self._workers) + len(self._retry)
+
+    def _active(self) -> list[_Worker]:
+        while sum(not w.retiring for w in self._workers) < self.n_workers:
+            self._workers.append(_Worker(self._ctx, self._args, self._env))
+        return [w for w in self._workers if not w.retiring]
+
+    def free_slots(self) -> int:
+        return max(0, sum(PREFETCH - len(w.outstanding) for w in self._active()) - len(self._retry))
+
+    def submit(self, k: int) -> None:
+        self._retry.append(k)
+        self._dispatch()
+
+    def _dispatch(self) -> None:
+        while self._retry:
+            room = [w for w in self._active() if len(w.outstanding) < PREFETCH]
+            if not room:
+                return
+            w = min(room, key=lambda w: len(w.outstanding))
+            w.send(self._retry.popleft())
+            if w.sent >= self.recycle_after:  # its last task: it stops after it, a fresh one starts
+                w.send(None)
+                w.retiring = True
+                self.restarts += 1
+
+    def poll(self, timeout: float) -> list[tuple[int, EncodedSample]]:
+        """Encoded samples that arrived within `timeout` seconds (maybe none)."""
+        self._dispatch()
+        if not self._workers:
+            return []
+        by_conn = {w.conn: w for w in self._workers}
+        by_sentinel = {w.proc.sentinel: w for w in self._workers}
+        ready = wait([*by_conn, *by_sentinel], timeout)
+        out: list[tuple[int, EncodedSample]] = []
+        dead = []
+        for r in ready:
+            w = by_conn.get(r) or by_sentinel[r]  # type: ignore[call-overload]
+            self._drain(w, out)
+            if r in by_sentinel:
+                dead.append(w)
+        for w in dead:
+            self._reap(w, out)
+        self._dispatch()
+        return out
+
+    def _drain(self, w: _Worker, out: list[tuple[int, EncodedSample]]) -> None:
+        try:
+            while w.conn.poll():
+                status, k, payload = w.conn.recv()
+                if status == "ok":
+                    w.outstanding.remove(k)
+                    out.append((k, payload))
+                elif status == "error":
+                    raise JobError(f"sample {k} failed in the generator:\n{payload}")
+                else:
+                    raise JobError(f"a worker could not start:\n{payload}")
+        except (EOFError, OSError):
+            pass
+
+    def _reap(self, w: _Worker, out: list[tuple[int, EncodedSample]]) -> None:
+        w.proc.join(timeout=5)
+        if w.proc.is_alive():
+            return
+        self._workers.remove(w)
+        w.conn.close()
+        if w.outstanding:
+            code = w.proc.exitcode
+            for k in w.outstanding:
+                self._crashes[k] = self._crashes.get(k, 0) + 1
+                if self._crashes[k] >= 2:
+                    raise JobError(
+                        f"sample {k} killed two worker processes (last exit code {code})"
+                    )
+            self._retry.extendleft(reversed(w.outstanding))
+            self.restarts += 1
+
+    def close(self) -> None:
+        """Stop every worker now (a running sample is abandoned)."""
+        for w in self._workers:
+            with contextlib.suppress(OSError):
+                w.conn.send(None)
+        deadline = time.monotonic() + 2
+        for w in self._workers:
+            w.proc.join(timeout=max(0.0, deadline - time.monotonic()))
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join(timeout=5)
+            w.conn.close()
+        self._workers.clear()
+
+
+# --- the job ---------------------------------------------------------------------------------
+
+
+def default_workers() -> int:
+    """One worker per core this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:
+        return max(1, os.cpu_count() or 1)
+
+
+def check_out_dir(out_dir: str | Path) -> None:
+    """Raise JobError if the job directory cannot be created or written; creates nothing."""
+    p = Path(out_dir)
+    if p.exists():
+        if not p.is_dir():
+            raise JobError(f"{p} exists and is not a directory")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise JobError(f"{p} is not writable")
+        return
+    parent = p.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise JobError(f"cannot create {p}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise JobError(f"cannot create {p}: {parent} is not writable")
+
+
+def new_manifest(n: int, config: GeneratorConfig, seed: int, shard_size: int) -> Manifest:
+    return Manifest(
+        generator=__version__,
+        schema_version=SCHEMA_VERSION,
+        seed=seed,
+        n=n,
+        shard_size=shard_size,
+        config=config.to_dict(),
+    )
+
+
+def _existing(out: Path, want: Manifest) -> Manifest | None:
+    """The directory's manifest if it is this job; JobMismatchError if it is another."""
+    have = Manifest.load(out) if out.is_dir() else None
+    if have is None:
+        if out.is_dir() and any(out.glob("shard-*.mcap")):
+            raise JobMismatchError(
+                f"{out} holds shards but no manifest.json; use an empty directory"
+            )
+        return None
+    diff = have.differences(want)
+    if diff:
+        raise JobMismatchError(
+            f"{out} already holds a different job ({'; '.join(diff)}, existing vs asked); "
+            "use another directory, or the same arguments to resume"
+        )
+    return have
+
+
+def _validate(n: int, shard_size: int, workers: int) -> None:
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n must be a positive number of samples, not {n!r}")
+    if isinstance(shard_size, bool) or not isinstance(shard_size, int) or shard_size < 1:
+        raise ValueError(f"shard_size must be a positive number of samples, not {shard_size!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, not {workers!r}")
+
+
+def run_job(
+    out_dir: str | Path,
+    n: int,
+    config: GeneratorConfig,
+    seed: int = 0,
+    shard_size: int = 100,
+    workers: int | None = None,
+    *,
+    progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    sample_fn: str | SampleFn = DEFAULT_SAMPLE_FN,
+    recycle_after: int = DEFAULT_RECYCLE_AFTER,
+    zstd_level: int = DEFAULT_ZSTD_LEVEL,
+    log: Callable[[str], None] | None = None,
+) -> JobResult:
+    """Generate samples 0..n-1 of (config, seed) into shards in `out_dir`, resuming whatever an
+    earlier run of the same job finished. Returns when done or when `should_stop()` is true
+    (state 'cancelled'; finished shards stay valid). `sample_fn` is a picklable callable or
+    'module:function' with `generate_sample`'s signature."""
+    workers = default_workers() if workers is None else workers
+    _validate(n, shard_size, workers)
+    out = Path(out_dir)
+    want = new_manifest(n, config, seed, shard_size)
+    check_out_dir(out)
+    _existing(out, want)  # refuse before touching anything
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        lock = open(out / LOCK_NAME, "a")  # noqa: SIM115 (held for the whole job)
+    except OSError as e:
+        raise JobError(f"cannot write to {out}: {e.strerror}") from e
+    try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise JobError(f"{out} is being written by another process") from None
+        return _run_locked(
+            out,
+            want,
+            workers,
+            progress,
+            should_stop,
+            sample_fn,
+            recycle_after,
+            zstd_level,
+            log or (lambda _m: None),
+        )
+    finally:
+        lock.close()
+
+
+def _run_locked(
+    out: Path,
+    want: Manifest,
+    workers: int,
+    progress: Callable[[Progress], None] | None,
+    should_stop: Callable[[], bool] | None,
+    sample_fn: str | SampleFn,
+    recycle_after: int,
+    zstd_level: int,
+    log: Callable[[str], None],
+) -> JobResult:
+    t0 = time.monotonic()
+    for stale in [*out.glob(".shard-*.tmp"), *out.glob(".manifest.json.*.tmp")]:
+        stale.unlink(missing_ok=True)  # left by a killed run; we hold the lock
+    manifest = _existing(out, want) or want
+    kept = []
+    for e in manifest.shards:
+        p = out / e.name
+        if p.exists() and p.stat().st_size == e.bytes:
+            kept.append(e)
+        else:
+            log(f"{p} is missing or has the wrong size; generating it again")
+    manifest.shards = kept
+    manifest.save(out)
+    config = GeneratorConfig.from_dict(want.config)
+    done_names = {e.name for e in kept}
+    todo = [s for s in plan_shards(want.n, want.shard_size) if s[0] not in done_names]
+    shards_total = len(plan_shards(want.n, want.shard_size))
+    scenes = deque(k for _, first, last in todo for k in range(first, last + 1))
+    generated = 0
+
+    kept_count = manifest.done
+
+    def report() -> None:
+        if progress:
+            progress(
+                Progress(
+                    kept_count + generated,
+                    want.n,
+                    len(manifest.shards),
+                    shards_total,
+                    generated,
+                    time.monotonic() - t0,
+                )
+            )
+
+    if not todo:
+        report()
+        return JobResult("succeeded", manifest, out, 0, time.monotonic() - t0)
+
+    metadata = shard_metadata(want.config, want.seed)
+    backend = LocalBackend(
+        min(workers, len(scenes)), sample_fn, config, want.seed, zstd_level, recycle_after
+    )
+    buffer: dict[int, EncodedSample] = {}
+    ahead = max(4, workers * (PREFETCH + 2))  # bound on samples held in memory
+    writer: ShardWriter | None = None
+    shard_iter = iter(todo)
+    shard = next(shard_iter)
+    next_k = shard[1]
+    state = "succeeded"
+    report()
+    try:
+        while shard is not None:
+            if should_stop and should_stop():
+                state = "cancelled"
+                break
+            while scenes and backend.free_slots() and len(buffer) + backend.outstanding < ahead:
+                backend.submit(scenes.popleft())
+            for k, enc in backend.poll(0.2):
+                buffer[k] = enc
+                generated += 1
+                report()
+            while shard is not None and next_k in buffer:
+                if writer is None:
+                    writer = ShardWriter(out / shard[0], metadata)
+                writer.add(buffer.pop(next_k))
+                if next_k == shard[2]:
+                    info = writer.close()
+                    writer = None
+                    manifest.shards.append(
+                        ShardEntry(
+                            shard[0], (info.first, info.last), info.count, info.bytes, info.sha256
+                        )
+                    )
+                    manifest.save(out)
+                    report()
+                    shard = next(shard_iter, None)
+                    if shard is not None:
+                        next_k = shard[1]
+                else:
+                    next_k += 1
+    finally:
+        backend.close()
+        if writer is not None:
+            writer.abort()
+    return JobResult(state, manifest, out, generated, time.monotonic() - t0)
