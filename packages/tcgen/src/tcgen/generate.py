@@ -12,12 +12,14 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from contextlib import contextmanager
+from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .config import GeneratorConfig
-from .construct import Candidate, Table, centre_of_mass
+from .construct import Table, centre_of_mass
 from .geometry import apply, canonical_quat, invert, pose_of
 from .library import tool_library
 from .physics import Body, simulator
@@ -33,7 +35,7 @@ from .sensing import (
 )
 from .sensing.noise import noise_parameters
 from .sensing.render import background_meshes
-from .tools import Tool
+from .table import draw_table
 from .tools.base import to_arrays
 from .version import __version__
 
@@ -61,25 +63,45 @@ def _timed(stages: Stages | None, name: str):
         stages[name] += time.perf_counter() - start
 
 
+@dataclass
+class Scene:
+    """A sample with the geometry it was made from, for checks and for simulated execution.
+
+    Poses are world-from-object; each object's vertices are in its own frame (for candidate
+    parts that fill a role, the origin is the attach point and the axes are the tool's).
+    """
+
+    sample: Sample
+    table: Table
+    camera_world: np.ndarray
+    tool_world: np.ndarray
+    parts_world: list[np.ndarray]
+
+
 def generate_sample(
     config: GeneratorConfig, job_seed: int, scene_index: int, stages: Stages | None = None
 ) -> Sample:
     """The sample (job_seed, scene_index) of this config; `stages` accumulates seconds per stage."""
+    return generate_scene(config, job_seed, scene_index, stages).sample
+
+
+def generate_scene(
+    config: GeneratorConfig, job_seed: int, scene_index: int, stages: Stages | None = None
+) -> Scene:
+    """Like `generate_sample`, keeping the meshes and world poses behind the labels."""
     rng = np.random.default_rng([job_seed, scene_index])
     library = tool_library(config.meshes)
     for _ in range(MAX_ATTEMPTS):
         with _timed(stages, "mesh"):
             tool = library.reference(rng)
         with _timed(stages, "cut_label"):
-            from .table import draw_table
-
             n_parts = int(rng.integers(config.parts[0], config.parts[1] + 1))
             table = draw_table(rng, tool, n_parts, config.margin, library.other, library.primitive)
         if table is None:
             continue
-        sample = _stage(config, job_seed, scene_index, rng, table, stages)
-        if sample is not None:
-            return sample
+        scene = _stage(config, job_seed, scene_index, rng, table, stages)
+        if scene is not None:
+            return scene
     raise SampleError(
         f"no valid sample for seed {job_seed} index {scene_index} after {MAX_ATTEMPTS} draws"
     )
@@ -100,7 +122,7 @@ def _stage(
     rng: np.random.Generator,
     table: Table,
     stages: Stages | None,
-) -> Sample | None:
+) -> Scene | None:
     """Physics, camera, rendering, noise and labels for a drawn table; None to redraw."""
     tool_obj = _Object(table.tool.solid, table.tool.pieces)
     part_objs = [_Object(c.solid, c.pieces) for c in table.candidates]
@@ -115,7 +137,11 @@ def _stage(
     width, height = config.size
     with _timed(stages, "render"):
         world_cam = _camera_seeing(
-            rng, K, width, height, [(tool_obj, tool_poses[0])] + list(zip(part_objs, part_poses, strict=True))
+            rng,
+            K,
+            width,
+            height,
+            [(tool_obj, tool_poses[0]), *zip(part_objs, part_poses, strict=True)],
         )
         if world_cam is None:
             return None
@@ -129,7 +155,10 @@ def _stage(
         parts_view = renderer.render(
             [
                 *background_meshes(cam_world),
-                *(_mesh(o, T, k + 1) for k, (o, T) in enumerate(zip(part_objs, parts_cam, strict=True))),
+                *(
+                    _mesh(o, T, k + 1)
+                    for k, (o, T) in enumerate(zip(part_objs, parts_cam, strict=True))
+                ),
             ],
             K,
             width,
@@ -179,7 +208,7 @@ def _stage(
         _pair_label(table, i, j, tool_cam, parts_cam, camera)
         for i, j in combinations(range(len(part_objs)), 2)
     ]
-    return Sample(
+    sample = Sample(
         job_seed=job_seed,
         scene_index=scene_index,
         camera=camera,
@@ -193,6 +222,7 @@ def _stage(
         parts_mask=parts_view.mask,
         generator=GENERATOR,
     )
+    return Scene(sample, table, world_cam, tool_poses[0], part_poses)
 
 
 def _pair_label(table: Table, i: int, j: int, tool_cam, parts_cam, camera) -> PairLabel:
@@ -203,9 +233,7 @@ def _pair_label(table: Table, i: int, j: int, tool_cam, parts_cam, camera) -> Pa
     # each part's origin is its attach point, and its axes are the tool's: the rotation that
     # puts it in the reference tool's pose is R_tool * R_part^-1, all in the camera frame
     attach = np.stack([parts_cam[k][:3, 3] for k in (i, j)])
-    quats = [
-        canonical_quat(_quat(tool_cam[:3, :3] @ parts_cam[k][:3, :3].T)) for k in (i, j)
-    ]
+    quats = [canonical_quat(_quat(tool_cam[:3, :3] @ parts_cam[k][:3, :3].T)) for k in (i, j)]
     return PairLabel(
         [i, j],
         fitness,
@@ -217,8 +245,6 @@ def _pair_label(table: Table, i: int, j: int, tool_cam, parts_cam, camera) -> Pa
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_matrix(R).as_quat()
 
 
@@ -239,7 +265,9 @@ def _in_view(points: np.ndarray, K: np.ndarray, width: int, height: int) -> bool
     u = K[0, 0] * points[:, 0] / z + K[0, 2]
     v = K[1, 1] * points[:, 1] / z + K[1, 2]
     m = IMAGE_MARGIN
-    return bool(u.min() >= m and v.min() >= m and u.max() <= width - 1 - m and v.max() <= height - 1 - m)
+    return bool(
+        u.min() >= m and v.min() >= m and u.max() <= width - 1 - m and v.max() <= height - 1 - m
+    )
 
 
 def _mesh(obj: _Object, cam_obj: np.ndarray, mask_id: int) -> Mesh:
@@ -272,4 +300,4 @@ def stage_timer() -> Stages:
     return defaultdict(float)
 
 
-__all__ = ["Candidate", "SampleError", "Tool", "generate_sample", "stage_timer"]
+__all__ = ["SampleError", "Scene", "generate_sample", "generate_scene", "stage_timer"]

@@ -50,7 +50,9 @@ def random_camera_pose(rng: np.random.Generator) -> np.ndarray:
     tilt = rng.uniform(0.0, MAX_TILT)
     azimuth = rng.uniform(0.0, 2 * np.pi)
     distance = rng.uniform(*DISTANCE)
-    direction = np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)])
+    direction = np.array(
+        [np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)]
+    )
     return look_at(target + distance * direction, target, rng.uniform(0.0, 2 * np.pi))
 
 

@@ -119,15 +119,15 @@ class GLRenderer:
             )
         return self._targets[(width, height)]
 
-    def render(
-        self, meshes: list[Mesh], K: np.ndarray, width: int, height: int
-    ) -> Rendering:
+    def render(self, meshes: list[Mesh], K: np.ndarray, width: int, height: int) -> Rendering:
         gl, ctx = self._gl, self.ctx
         vertices, indices, ranges = _pack(meshes)
         vbo = ctx.buffer(vertices.tobytes())
         ibo = ctx.buffer(indices.tobytes())
         vao = ctx.vertex_array(
-            self.program, [(vbo, "3f 1f", "position", "object_id")], index_buffer=ibo,
+            self.program,
+            [(vbo, "3f 1f", "position", "object_id")],
+            index_buffer=ibo,
             index_element_size=4,
         )
         self.program["projection"].write(gl_projection(K, width, height).T.tobytes())
@@ -192,9 +192,7 @@ class PybulletRenderer:
         self.pb = pb
         self.client = pb.connect(pb.DIRECT)
 
-    def render(
-        self, meshes: list[Mesh], K: np.ndarray, width: int, height: int
-    ) -> Rendering:
+    def render(self, meshes: list[Mesh], K: np.ndarray, width: int, height: int) -> Rendering:
         pb, c = self.pb, self.client
         pb.resetSimulation(physicsClientId=c)
         uids = {}

@@ -1,0 +1,115 @@
+"""A picture of one sample: both depth maps side by side with every label drawn on them."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .sample import Sample
+
+GREEN = (60, 200, 60)
+RED = (60, 60, 230)
+YELLOW = (0, 220, 255)
+WHITE = (255, 255, 255)
+AXIS_LENGTH = 0.05  # metres, the drawn rotation axis
+
+
+def colourise(depth_mm: np.ndarray) -> np.ndarray:
+    """BGR image of a depth map, near = warm, with no-reading pixels black."""
+    valid = depth_mm > 0
+    out = np.zeros((*depth_mm.shape, 3), np.uint8)
+    if not valid.any():
+        return out
+    lo, hi = np.percentile(depth_mm[valid], [1, 99])
+    scaled = np.clip((depth_mm.astype(np.float32) - lo) / max(hi - lo, 1.0), 0, 1)
+    coloured = cv2.applyColorMap((255 * (1 - scaled)).astype(np.uint8), cv2.COLORMAP_TURBO)
+    out[valid] = coloured[valid]
+    return out
+
+
+def draw_sample(sample: Sample) -> np.ndarray:
+    """BGR picture: tool scene left, parts scene right, target pair in green with its fitness."""
+    scale = max(1, round(480 / sample.camera.height))
+    tool = _upscale(colourise(sample.tool_depth), scale)
+    parts = _upscale(colourise(sample.parts_depth), scale)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+
+    _rectangle(tool, sample.tool.box, YELLOW, scale)
+    _point(tool, sample.tool.attach_uv, scale)
+    cv2.putText(tool, f"tool: {sample.tool.family}", (8, 22), font, 0.6, WHITE, 2)
+
+    target = sample.target
+    for part in sample.parts:
+        colour = GREEN if part.index in target.parts else RED
+        _rectangle(parts, part.box, colour, scale)
+        x1, y1 = part.box[0] * scale, part.box[1] * scale
+        cv2.putText(parts, str(part.index), (x1 + 3, y1 + 16), font, 0.5, colour, 2)
+    K = np.asarray(sample.camera.K).reshape(3, 3)
+    for k, uv, xyz, q in zip(
+        target.parts, target.attach_uv, target.attach_xyz, target.quaternions, strict=True
+    ):
+        _point(parts, uv, scale)
+        _rotation_marker(parts, K, xyz, q, scale)
+    cv2.putText(
+        parts,
+        f"target {target.parts[0]}+{target.parts[1]}  fitness {target.fitness:.2f}",
+        (8, 22),
+        font,
+        0.6,
+        GREEN,
+        2,
+    )
+    footer = np.zeros((28, tool.shape[1] + parts.shape[1], 3), np.uint8)
+    info = (
+        f"seed {sample.job_seed} index {sample.scene_index}  noise {sample.noise['model']}  "
+        f"{sample.camera.width}x{sample.camera.height}  parts: "
+        + ", ".join(f"{p.index}:{p.family}/{p.source}" for p in sample.parts)
+    )
+    cv2.putText(footer, info[:160], (8, 19), font, 0.45, WHITE, 1)
+    return np.vstack([np.hstack([tool, parts]), footer])
+
+
+def write_preview(sample: Sample, path) -> None:
+    if not cv2.imwrite(str(path), draw_sample(sample)):
+        raise OSError(f"could not write {path}")
+
+
+def _upscale(image: np.ndarray, scale: int) -> np.ndarray:
+    if scale == 1:
+        return image
+    return cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+def _rectangle(image, box, colour, scale) -> None:
+    x1, y1, x2, y2 = (c * scale for c in box)
+    cv2.rectangle(image, (x1, y1), (x2 - 1, y2 - 1), colour, 2)
+
+
+def _pixel(uv, scale) -> tuple[int, int]:
+    return round((uv[0] + 0.5) * scale - 0.5), round((uv[1] + 0.5) * scale - 0.5)
+
+
+def _point(image, uv, scale) -> None:
+    cv2.circle(image, _pixel(uv, scale), 5, (0, 0, 255), -1)
+    cv2.circle(image, _pixel(uv, scale), 6, WHITE, 1)
+
+
+def _rotation_marker(image, K, xyz, q, scale) -> None:
+    """The target rotation as its axis (an arrow from the attach point) and its angle."""
+    rotvec = Rotation.from_quat(q).as_rotvec()
+    angle = float(np.linalg.norm(rotvec))
+    start = np.asarray(xyz)
+    if angle > 1e-6:
+        end = start + AXIS_LENGTH * rotvec / angle
+        cv2.arrowedLine(
+            image, _pixel(_project(K, start), scale), _pixel(_project(K, end), scale), YELLOW, 2
+        )
+    x, y = _pixel(_project(K, start), scale)
+    cv2.putText(
+        image, f"{np.degrees(angle):.0f}deg", (x + 8, y - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, YELLOW, 1
+    )
+
+
+def _project(K, p) -> list[float]:
+    return [K[0, 0] * p[0] / p[2] + K[0, 2], K[1, 1] * p[1] / p[2] + K[1, 2]]
