@@ -10,7 +10,6 @@ import sys
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
 from tcgen import GeneratorConfig
 from tcgen.generate import generate_scene
 from tcgen.geometry import apply, invert

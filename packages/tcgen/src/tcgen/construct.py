@@ -25,7 +25,7 @@ CUT_FRACTION = (0.25, 0.75)  # where along the main axis the plane crosses it
 SQUARE_CUT_PROBABILITY = 0.25  # a saw cut square to the axis is common and keeps symmetry
 SCALE_RANGE = (0.8, 1.2)
 RESCALED_RANGES = ((0.5, 0.7), (1.35, 1.6))  # clearly out of the cut parts' range
-MIN_PART_VOLUME_FRACTION = 0.08
+MIN_PART_VOLUME_FRACTION = 0.03  # a ladle's handle is a few per cent of its volume
 PLANE_TOLERANCE = 1e-7  # metres; cap vertices lie on the cut plane to this
 
 
@@ -162,7 +162,7 @@ def point_in_triangles(point: np.ndarray, triangles: np.ndarray, tol: float = 1e
     return bool(np.any(ok & (v >= -tol) & (w >= -tol) & (v + w <= 1 + tol)))
 
 
-def random_cut(tool: Tool, rng: np.random.Generator, tries: int = 12) -> Cut | None:
+def random_cut(tool: Tool, rng: np.random.Generator, tries: int = 20) -> Cut | None:
     for _ in range(tries):
         cut = cut_tool(tool, random_cut_normal(rng), rng.uniform(*CUT_FRACTION))
         if cut is not None:
@@ -299,4 +299,3 @@ __all__ = [
     "rescaled",
     "role_part",
 ]
-

@@ -107,7 +107,13 @@ def _rotation_marker(image, K, xyz, q, scale) -> None:
         )
     x, y = _pixel(_project(K, start), scale)
     cv2.putText(
-        image, f"{np.degrees(angle):.0f}deg", (x + 8, y - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, YELLOW, 1
+        image,
+        f"{np.degrees(angle):.0f}deg",
+        (x + 8, y - 8),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.45,
+        YELLOW,
+        1,
     )
 
 

@@ -11,7 +11,9 @@ def add_generator_options(p: argparse.ArgumentParser) -> None:
     """--parts, --camera, --resolution, --noise, --meshes, --renderer, as DESIGN.md names them."""
     g = p.add_argument_group("generator")
     g.add_argument("--parts", default="3-6", help="candidate parts per sample (default 3-6)")
-    g.add_argument("--camera", default="kinect_v1", help="kinect_v1 (default), kinect_v2, realsense")
+    g.add_argument(
+        "--camera", default="kinect_v1", help="kinect_v1 (default), kinect_v2, realsense"
+    )
     g.add_argument("--resolution", default=None, help="WIDTHxHEIGHT (default: the camera's)")
     g.add_argument("--noise", default="kinect", help="none, gaussian or kinect (default)")
     g.add_argument("--meshes", default=None, help="folder of your own tool meshes")

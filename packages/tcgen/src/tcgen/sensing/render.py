@@ -225,6 +225,9 @@ class PybulletRenderer:
         pb = self.pb
         # pybullet wants an OpenGL camera (y up, looking down -z): flip OpenCV's y and z
         view = np.diag([1.0, -1.0, -1.0, 1.0])
+        # TinyRenderer samples half a pixel left of and below OpenGL's pixel centres; moving the
+        # principal point by that much makes both renderers sample the same points
+        K = K + np.array([[0, 0, -0.5], [0, 0, 0.5], [0, 0, 0]])
         P = gl_projection(K, width, height).astype(np.float64)
         P = P @ view  # the view flips OpenCV to GL axes; the projection takes OpenCV axes
         P[1, :] *= -1  # pybullet's image rows run top-down: flip back to GL's y up
