@@ -16,15 +16,25 @@ AXIS_LENGTH = 0.05  # metres, the drawn rotation axis
 
 
 def colourise(depth_mm: np.ndarray) -> np.ndarray:
-    """BGR image of a depth map, near = warm, with no-reading pixels black."""
+    """BGR image of a depth map: colour by depth, shaded by surface slope, no reading black.
+
+    Objects stand only centimetres above a table that itself spans decimetres of depth, so
+    colour alone hides them; the shading from depth gradients shows their outlines and faces.
+    """
     valid = depth_mm > 0
     out = np.zeros((*depth_mm.shape, 3), np.uint8)
     if not valid.any():
         return out
-    lo, hi = np.percentile(depth_mm[valid], [1, 99])
-    scaled = np.clip((depth_mm.astype(np.float32) - lo) / max(hi - lo, 1.0), 0, 1)
+    depth = depth_mm.astype(np.float32)
+    lo, hi = np.percentile(depth[valid], [0.5, 99.5])
+    scaled = np.clip((depth - lo) / max(hi - lo, 1.0), 0, 1)
     coloured = cv2.applyColorMap((255 * (1 - scaled)).astype(np.uint8), cv2.COLORMAP_TURBO)
-    out[valid] = coloured[valid]
+    filled = cv2.medianBlur(np.where(valid, depth, np.median(depth[valid])).astype(np.float32), 3)
+    gx = cv2.Sobel(filled, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    gy = cv2.Sobel(filled, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    shade = 1.0 / np.sqrt(1.0 + (gx**2 + gy**2) / 4.0)  # 1 on flat ground, darker on slopes
+    shaded = (coloured.astype(np.float32) * (0.35 + 0.65 * shade[..., None])).astype(np.uint8)
+    out[valid] = shaded[valid]
     return out
 
 
@@ -46,8 +56,8 @@ def draw_sample(sample: Sample) -> np.ndarray:
         x1, y1 = part.box[0] * scale, part.box[1] * scale
         cv2.putText(parts, str(part.index), (x1 + 3, y1 + 16), font, 0.5, colour, 2)
     K = np.asarray(sample.camera.K).reshape(3, 3)
-    for k, uv, xyz, q in zip(
-        target.parts, target.attach_uv, target.attach_xyz, target.quaternions, strict=True
+    for uv, xyz, q in zip(
+        target.attach_uv, target.attach_xyz, target.quaternions, strict=True
     ):
         _point(parts, uv, scale)
         _rotation_marker(parts, K, xyz, q, scale)
