@@ -43,9 +43,7 @@ class GeneratorConfig:
     def __post_init__(self) -> None:
         lo, hi = self.parts
         if not (MIN_PARTS <= lo <= hi <= MAX_PARTS):
-            raise ConfigError(
-                "parts", f"{lo}-{hi} is not a range within {MIN_PARTS}-{MAX_PARTS}"
-            )
+            raise ConfigError("parts", f"{lo}-{hi} is not a range within {MIN_PARTS}-{MAX_PARTS}")
         if self.camera not in CAMERA_PRESETS:
             raise ConfigError(
                 "camera", f"unknown camera {self.camera!r}; one of {', '.join(CAMERA_PRESETS)}"
@@ -85,7 +83,9 @@ class GeneratorConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         for key in d:
             if key not in known:
-                raise ConfigError(key, f"unknown config key; known keys: {', '.join(sorted(known))}")
+                raise ConfigError(
+                    key, f"unknown config key; known keys: {', '.join(sorted(known))}"
+                )
         kw = dict(d)
         try:
             if "parts" in kw:
