@@ -171,10 +171,13 @@ class _Worker:
         self.retiring = False
 
     def send(self, k: int | None) -> None:
-        self.conn.send(k)
-        if k is not None:
+        if k is not None:  # recorded first: if the worker is dead, reaping hands k on
             self.outstanding.append(k)
             self.sent += 1
+        try:
+            self.conn.send(k)
+        except OSError:  # it died and is not reaped yet
+            self.retiring = True
 
 
 class LocalBackend:
@@ -269,13 +272,11 @@ class LocalBackend:
         self._workers.remove(w)
         w.conn.close()
         if w.outstanding:
-            code = w.proc.exitcode
-            for k in w.outstanding:
-                self._crashes[k] = self._crashes.get(k, 0) + 1
-                if self._crashes[k] >= 2:
-                    raise JobError(
-                        f"sample {k} killed two worker processes (last exit code {code})"
-                    )
+            # tasks run in order, so the first one outstanding is the one it died on
+            k, code = w.outstanding[0], w.proc.exitcode
+            self._crashes[k] = self._crashes.get(k, 0) + 1
+            if self._crashes[k] >= 2:
+                raise JobError(f"sample {k} killed two worker processes (last exit code {code})")
             self._retry.extendleft(reversed(w.outstanding))
             self.restarts += 1
 

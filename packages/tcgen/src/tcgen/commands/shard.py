@@ -1,0 +1,153 @@
+"""`tcgen shard --n N --out DIR`: generate N samples into MCAP shards, in parallel, resumably.
+
+Every argument is checked before anything is written, so a bad one exits with status 2 and
+leaves the disk as it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..config import ConfigError
+from .options import add_generator_options, config_from_args
+
+FLAG = {
+    "parts": "--parts",
+    "camera": "--camera",
+    "resolution": "--resolution",
+    "noise": "--noise",
+    "meshes": "--meshes",
+    "renderer": "--renderer",
+}
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "shard",
+        help="generate samples into MCAP shards (parallel, resumable)",
+        description="Generate samples 0..N-1 into shards in DIR. Run it again with the same "
+        "arguments to resume an interrupted job: finished shards are kept.",
+    )
+    p.add_argument("--n", required=True, type=str, help="number of samples")
+    p.add_argument("--out", required=True, type=Path, help="job directory")
+    p.add_argument("--shard-size", default="100", help="samples per shard (default 100)")
+    p.add_argument("--seed", default="0", help="job seed (default 0)")
+    p.add_argument("--workers", default="auto", help="worker processes, or 'auto' = cores")
+    add_generator_options(p)
+    p.add_argument("--backend", default="local", help="local (ray is not available yet)")
+    p.add_argument("--recycle-after", default="500", help="samples per worker before a fresh one")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--sample-fn", default=None, help=argparse.SUPPRESS)  # tests: module:function
+    p.set_defaults(func=run)
+
+
+class UsageError(Exception):
+    def __init__(self, flag: str, message: str) -> None:
+        super().__init__(f"{flag}: {message}")
+
+
+def _positive(flag: str, value: str) -> int:
+    try:
+        v = int(value)
+    except ValueError:
+        raise UsageError(flag, f"{value!r} is not a whole number") from None
+    if v < 1:
+        raise UsageError(flag, f"must be at least 1, got {v}")
+    return v
+
+
+def parse_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The job's arguments, or UsageError naming the flag."""
+    from ..jobs import default_workers
+
+    n = _positive("--n", args.n)
+    shard_size = _positive("--shard-size", args.shard_size)
+    try:
+        seed = int(args.seed)
+    except ValueError:
+        raise UsageError("--seed", f"{args.seed!r} is not a whole number") from None
+    if not 0 <= seed < 2**63:
+        raise UsageError("--seed", "must be between 0 and 2**63 - 1")
+    workers = default_workers() if args.workers == "auto" else _positive("--workers", args.workers)
+    if args.backend != "local":
+        raise UsageError("--backend", f"{args.backend!r} is not available; use 'local'")
+    if args.meshes is not None and not Path(args.meshes).is_dir():
+        raise UsageError("--meshes", f"{args.meshes} is not a directory")
+    try:
+        config = config_from_args(args)
+    except ConfigError as e:
+        raise UsageError(FLAG.get(e.field, e.field), str(e).split(": ", 1)[-1]) from None
+    except (TypeError, ValueError) as e:
+        raise UsageError("--parts/--resolution", str(e)) from None
+    return {
+        "n": n,
+        "shard_size": shard_size,
+        "seed": seed,
+        "workers": workers,
+        "config": config,
+        "recycle_after": _positive("--recycle-after", args.recycle_after),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..jobs import DEFAULT_SAMPLE_FN, JobError, JobMismatchError, check_out_dir, run_job
+
+    try:
+        job = parse_args(args)
+        check_out_dir(args.out)
+    except (UsageError, JobError) as e:
+        print(f"tcgen shard: error: {e}", file=sys.stderr)
+        return 2
+    bar: Any = None
+
+    def progress(p: Any) -> None:
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None:  # created at the first report, so a resumed job's rate counts new work
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=p.total,
+                initial=p.done - p.generated,
+                unit="sample",
+                desc="tcgen shard",
+                dynamic_ncols=True,
+            )
+        bar.set_postfix(shards=f"{p.shards_done}/{p.shards_total}", refresh=False)
+        bar.update(p.done - bar.n)
+
+    try:
+        result = run_job(
+            args.out,
+            job["n"],
+            job["config"],
+            job["seed"],
+            job["shard_size"],
+            job["workers"],
+            progress=progress,
+            sample_fn=args.sample_fn or DEFAULT_SAMPLE_FN,
+            recycle_after=job["recycle_after"],
+            log=lambda m: print(m, file=sys.stderr),
+        )
+    except JobMismatchError as e:
+        print(f"tcgen shard: error: {e}", file=sys.stderr)
+        return 2
+    except JobError as e:
+        print(f"tcgen shard: failed: {e}", file=sys.stderr)
+        return 1
+    finally:
+        if bar is not None:
+            bar.close()
+    m = result.manifest
+    size = sum(e.bytes for e in m.shards)
+    rate = result.generated / result.seconds if result.seconds > 0 else 0.0
+    print(
+        f"{args.out}: {m.done}/{m.n} samples in {len(m.shards)} shards, "
+        f"{size / max(m.done, 1) / 1000:.1f} KB/sample; this run made {result.generated} "
+        f"in {result.seconds:.1f} s ({rate:.2f} samples/s)"
+    )
+    return 0 if result.state == "succeeded" else 1
