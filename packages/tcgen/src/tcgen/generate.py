@@ -275,8 +275,10 @@ def _mesh(obj: _Object, cam_obj: np.ndarray, mask_id: int) -> Mesh:
 
 
 def _visible_fractions(view) -> dict[int, float]:
-    counts = np.bincount(view.mask.ravel(), minlength=256)
-    return {k: float(counts[k] / n) if n else 0.0 for k, n in view.solo_pixels.items()}
+    return {
+        k: float(np.count_nonzero(view.mask == k) / n) if n else 0.0
+        for k, n in view.solo_pixels.items()
+    }
 
 
 def _box(mask: np.ndarray, mask_id: int) -> list[int]:

@@ -19,6 +19,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from scipy.special import ndtri
 
 GAUSSIAN = {"model": "gaussian", "sigma": 0.002}
 KINECT = {
@@ -63,7 +64,7 @@ def apply_noise(depth: np.ndarray, params: dict[str, Any], rng: np.random.Genera
         return depth.copy()
     valid = depth > 0
     if model == "gaussian":
-        noisy = depth + np.float32(params["sigma"]) * rng.standard_normal(depth.shape, np.float32)
+        noisy = depth + np.float32(params["sigma"]) * standard_normal(rng, depth.shape)
         return np.where(valid, np.maximum(noisy, 0), 0).astype(np.float32)
     if model == "kinect":
         return _kinect(depth, params, rng)
@@ -72,14 +73,35 @@ def apply_noise(depth: np.ndarray, params: dict[str, Any], rng: np.random.Genera
 
 def _kinect(depth: np.ndarray, p: dict[str, Any], rng: np.random.Generator) -> np.ndarray:
     z = _lateral_jitter(depth, p["lateral_sigma_px"], rng)
-    valid = z > 0
-    sigma = p["axial_a"] + p["axial_b"] * (z - p["axial_z0"]) ** 2
-    z = z + rng.standard_normal(z.shape, np.float32) * sigma.astype(np.float32)
+    keep = z > 0
+    # axial noise, in place in float32: sigma(z) = a + b (z - z0)^2
+    noise = z - np.float32(p["axial_z0"])
+    noise *= noise
+    noise *= np.float32(p["axial_b"])
+    noise += np.float32(p["axial_a"])
+    noise *= standard_normal(rng, z.shape)
+    z += noise
     z = quantise_disparity(z, p["baseline"], p["focal_px"], p["disparity_step_px"])
     holes = _edge_holes(depth, p["edge_jump"])
     holes[holes] = rng.random(int(holes.sum()), np.float32) < p["edge_hole_probability"]
-    out_of_range = (z < p["min_range"]) | (z > p["max_range"])
-    return np.where(valid & ~holes & ~out_of_range, z, 0).astype(np.float32)
+    keep &= ~holes
+    keep &= z >= p["min_range"]
+    keep &= z <= p["max_range"]
+    z[~keep] = 0
+    return z
+
+
+def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """float32 N(0, 1) deviates from 16 random bits each, by the inverse CDF at bin centres.
+
+    Three times faster than numpy's float32 ziggurat; the 65536 levels (tails cut at 4.3
+    sigma) are far finer than any depth sensor's noise is known.
+    """
+    count = int(np.prod(shape))
+    return np.take(_NORMAL_TABLE, np.frombuffer(rng.bytes(2 * count), np.uint16)).reshape(shape)
+
+
+_NORMAL_TABLE = ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
 
 
 def _lateral_jitter(depth: np.ndarray, sigma_px: float, rng: np.random.Generator) -> np.ndarray:
@@ -112,11 +134,15 @@ def _shift_table(sigma_px: float) -> np.ndarray:
 
 
 def quantise_disparity(z: np.ndarray, baseline: float, focal: float, step: float) -> np.ndarray:
-    """Depth as the sensor reports it: rounded to the nearest disparity step."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = baseline * focal / z
-        dq = np.maximum(np.round(d / step), 1) * step
-        return np.where(z > 0, baseline * focal / dq, 0).astype(np.float32)
+    """Depth as the sensor reports it: rounded to the nearest disparity step (0 stays 0)."""
+    scale = np.float32(baseline * focal / step)  # depth times disparity in steps
+    with np.errstate(divide="ignore"):
+        steps = scale / z
+    np.rint(steps, out=steps)
+    np.maximum(steps, 1, out=steps)
+    out = scale / steps
+    out[z <= 0] = 0
+    return out
 
 
 def _edge_holes(depth: np.ndarray, jump: float) -> np.ndarray:

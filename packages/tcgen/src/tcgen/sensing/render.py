@@ -83,10 +83,10 @@ _FRAGMENT_SHADER = """
 in float depth;
 flat in int id;
 layout(location = 0) out float out_depth;
-layout(location = 1) out int out_id;
+layout(location = 1) out uint out_id;
 void main() {
     out_depth = depth;
-    out_id = id;
+    out_id = uint(id);
 }
 """
 
@@ -113,7 +113,7 @@ class GLRenderer:
             self._targets[(width, height)] = ctx.framebuffer(
                 [
                     ctx.renderbuffer((width, height), 1, dtype="f4"),
-                    ctx.renderbuffer((width, height), 1, dtype="i4"),
+                    ctx.renderbuffer((width, height), 1, dtype="u1"),
                 ],
                 ctx.depth_renderbuffer((width, height)),
             )
@@ -140,7 +140,7 @@ class GLRenderer:
         ctx.enable(gl.DEPTH_TEST)
         vao.render(gl.TRIANGLES)
         depth = np.frombuffer(fbo.read(attachment=0, components=1, dtype="f4"), np.float32)
-        ids = np.frombuffer(fbo.read(attachment=1, components=1, dtype="i4"), np.int32)
+        ids = np.frombuffer(fbo.read(attachment=1, components=1, dtype="u1"), np.uint8)
 
         # pixels each object would cover alone: draw it alone into a cleared depth buffer,
         # then count the fragments that equal the nearest depth (one per covered pixel, where a
@@ -163,7 +163,7 @@ class GLRenderer:
             obj.release()
         return Rendering(
             depth.reshape(height, width).copy(),
-            ids.reshape(height, width).astype(np.uint8),
+            ids.reshape(height, width).copy(),
             solo,
         )
 
