@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
-
 from tcgen.config import GeneratorConfig
 from tcgen.jobs import run_job
 from tcgen.sample import Sample
@@ -97,7 +96,7 @@ def test_readable_by_plain_mcap(tmp_path: Path) -> None:
         schema = next(s for s in summary.schemas.values() if s.name == SAMPLE_SCHEMA_NAME)
         assert schema.encoding == "jsonschema" and json.loads(schema.data)["type"] == "object"
         topics: dict[int, list[str]] = defaultdict(list)
-        for sch, ch, msg, decoded in reader.iter_decoded_messages(
+        for _sch, ch, msg, decoded in reader.iter_decoded_messages(
             topics=[t.name for t in TOPICS if t.name != "/sample"]
         ):
             topics[msg.log_time].append(ch.topic)
@@ -161,14 +160,14 @@ def test_truncated_and_flipped_are_named(tmp_path: Path) -> None:
         shard(tmp_path / name, range(4))
     t, f, h = tmp_path / "t.mcap", tmp_path / "f.mcap", tmp_path / "h.mcap"
     t.write_bytes(t.read_bytes()[:-5])
-    with pytest.raises(ShardError, match="t.mcap.*truncated") as e:
+    with pytest.raises(ShardError, match=r"t.mcap.*truncated") as e:
         ShardReader(t)
     assert e.value.path == t
     _flip(f, f.stat().st_size // 2)  # inside a sample's chunk
-    with ShardReader(f) as r, pytest.raises(ShardError, match="f.mcap"):
+    with ShardReader(f) as r, pytest.raises(ShardError, match=r"f.mcap"):
         list(r)
     _flip(h, 20)  # in the header: no sample is touched, the data-section CRC catches it
-    with ShardReader(h) as r, pytest.raises(ShardError, match="h.mcap.*CRC"):
+    with ShardReader(h) as r, pytest.raises(ShardError, match=r"h.mcap.*CRC"):
         list(r)
     report = inspect(str(tmp_path / "*.mcap"))
     assert not report.ok
@@ -183,9 +182,8 @@ def test_every_single_byte_flip_is_caught(tmp_path: Path) -> None:
         bad = bytearray(good)
         bad[off] ^= 1 << int(rng.integers(8))
         (tmp_path / "b.mcap").write_bytes(bytes(bad))
-        with pytest.raises(ShardError, match="b.mcap"):
-            with ShardReader(tmp_path / "b.mcap") as r:
-                list(r)
+        with pytest.raises(ShardError, match=r"b\.mcap"), ShardReader(tmp_path / "b.mcap") as r:
+            list(r)
 
 
 def test_verify_against_manifest(tmp_path: Path) -> None:
@@ -224,7 +222,7 @@ def test_labels_must_survive_json(tmp_path: Path) -> None:
 
 def test_not_a_shard(tmp_path: Path) -> None:
     (tmp_path / "junk.mcap").write_bytes(b"hello" * 20)
-    with pytest.raises(ShardError, match="junk.mcap"):
+    with pytest.raises(ShardError, match=r"junk.mcap"):
         ShardReader(tmp_path / "junk.mcap")
 
 

@@ -7,7 +7,6 @@ import os
 from pathlib import Path
 
 import pytest
-
 from tcgen.config import GeneratorConfig
 from tcgen.jobs import JobError, JobMismatchError, Progress, run_job
 from tcgen.sample import Sample
@@ -134,7 +133,7 @@ def test_a_sample_that_always_crashes_fails_the_job(tmp_path: Path) -> None:
 
 
 def test_generator_error_fails_with_its_traceback(tmp_path: Path) -> None:
-    with pytest.raises(JobError, match="(?s)sample 1 failed.*no valid sample"):
+    with pytest.raises(JobError, match=r"(?s)sample 1 failed.*no valid sample"):
         run_job(tmp_path / "j", 3, CONFIG, shard_size=3, workers=1, sample_fn=raise_on_1)
 
 

@@ -47,9 +47,8 @@ def run(args: argparse.Namespace) -> int:
             head += f" (job: {m.done}/{m.n}, {'complete' if m.complete else 'INCOMPLETE'})"
         print(head)
         if report.samples:
-            print(
-                f"  {report.bytes / 1e6:.2f} MB, {report.bytes / report.samples / 1000:.1f} KB/sample"
-            )
+            per = report.bytes / report.samples / 1000
+            print(f"  {report.bytes / 1e6:.2f} MB, {per:.1f} KB/sample")
         if m is not None:
             print(
                 f"  seed {m.seed}, generator {m.generator}, schema {m.schema_version}, "
