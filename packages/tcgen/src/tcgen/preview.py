@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .sample import Sample
+from .sample import Camera, Sample
 
 GREEN = (60, 200, 60)
 RED = (60, 60, 230)
@@ -15,61 +15,75 @@ WHITE = (255, 255, 255)
 AXIS_LENGTH = 0.05  # metres, the drawn rotation axis
 
 
-def colourise(depth_mm: np.ndarray) -> np.ndarray:
-    """BGR image of a depth map: colour by depth, shaded by surface slope, no reading black.
+def heights(depth_mm: np.ndarray, camera: Camera) -> np.ndarray:
+    """Height of every pixel's surface above the table top (world z), in metres."""
+    h, w = depth_mm.shape
+    K = camera.intrinsics
+    R = Rotation.from_quat(camera.pose_world.orientation).as_matrix()
+    z = depth_mm.astype(np.float32) / 1000.0
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    x = (u - K[0, 2]) / K[0, 0] * z
+    y = (v - K[1, 2]) / K[1, 1] * z
+    return R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + camera.pose_world.position[2]
 
-    Objects stand only centimetres above a table that itself spans decimetres of depth, so
-    colour alone hides them; the shading from depth gradients shows their outlines and faces.
+
+def colourise(depth_mm: np.ndarray, camera: Camera, top: float) -> np.ndarray:
+    """BGR image coloured by height above the table (0 to `top` metres), shaded by slope.
+
+    The table spans decimetres of depth while the objects on it stand centimetres tall, so
+    colouring by depth hides them; height above the table (from the camera pose) does not.
+    Pixels with no reading are black, the floor past the table's edge is dimmed.
     """
     valid = depth_mm > 0
-    out = np.zeros((*depth_mm.shape, 3), np.uint8)
-    if not valid.any():
-        return out
+    height = heights(depth_mm, camera)
+    scaled = np.clip(height / top, 0, 1)
+    coloured = cv2.applyColorMap((255 * scaled).astype(np.uint8), cv2.COLORMAP_TURBO)
     depth = depth_mm.astype(np.float32)
-    lo, hi = np.percentile(depth[valid], [0.5, 99.5])
-    scaled = np.clip((depth - lo) / max(hi - lo, 1.0), 0, 1)
-    coloured = cv2.applyColorMap((255 * (1 - scaled)).astype(np.uint8), cv2.COLORMAP_TURBO)
     filled = cv2.medianBlur(np.where(valid, depth, np.median(depth[valid])).astype(np.float32), 3)
     gx = cv2.Sobel(filled, cv2.CV_32F, 1, 0, ksize=3) / 8.0
     gy = cv2.Sobel(filled, cv2.CV_32F, 0, 1, ksize=3) / 8.0
     shade = 1.0 / np.sqrt(1.0 + (gx**2 + gy**2) / 4.0)  # 1 on flat ground, darker on slopes
     shaded = (coloured.astype(np.float32) * (0.35 + 0.65 * shade[..., None])).astype(np.uint8)
-    out[valid] = shaded[valid]
-    return out
+    shaded[height < -0.02] //= 3  # the floor past the table's edge, dimmed
+    shaded[~valid] = 0
+    return shaded
+
+
+def _tallest(depth_mm: np.ndarray, mask: np.ndarray, camera: Camera) -> float:
+    """Height of the tallest object (99th percentile of its pixels), at least 1 cm."""
+    on_objects = (mask > 0) & (depth_mm > 0)
+    if not on_objects.any():
+        return 0.01
+    return max(float(np.percentile(heights(depth_mm, camera)[on_objects], 99)), 0.01)
 
 
 def draw_sample(sample: Sample) -> np.ndarray:
     """BGR picture: tool scene left, parts scene right, target pair in green with its fitness."""
     scale = max(1, round(480 / sample.camera.height))
-    tool = _upscale(colourise(sample.tool_depth), scale)
-    parts = _upscale(colourise(sample.parts_depth), scale)
+    tallest = max(
+        _tallest(sample.tool_depth, sample.tool_mask, sample.camera),
+        _tallest(sample.parts_depth, sample.parts_mask, sample.camera),
+    )
+    tool = _upscale(colourise(sample.tool_depth, sample.camera, tallest), scale)
+    parts = _upscale(colourise(sample.parts_depth, sample.camera, tallest), scale)
     font = cv2.FONT_HERSHEY_SIMPLEX
 
     _rectangle(tool, sample.tool.box, YELLOW, scale)
     _point(tool, sample.tool.attach_uv, scale)
-    cv2.putText(tool, f"tool: {sample.tool.family}", (8, 22), font, 0.6, WHITE, 2)
+    _text(tool, f"tool: {sample.tool.family} ({sample.tool.source})", (8, 22), WHITE)
 
     target = sample.target
     for part in sample.parts:
         colour = GREEN if part.index in target.parts else RED
         _rectangle(parts, part.box, colour, scale)
         x1, y1 = part.box[0] * scale, part.box[1] * scale
-        cv2.putText(parts, str(part.index), (x1 + 3, y1 + 16), font, 0.5, colour, 2)
+        _text(parts, str(part.index), (x1 + 4, y1 - 6), colour, 0.5, 1)
     K = np.asarray(sample.camera.K).reshape(3, 3)
-    for uv, xyz, q in zip(
-        target.attach_uv, target.attach_xyz, target.quaternions, strict=True
-    ):
+    for uv, xyz, q in zip(target.attach_uv, target.attach_xyz, target.quaternions, strict=True):
         _point(parts, uv, scale)
         _rotation_marker(parts, K, xyz, q, scale)
-    cv2.putText(
-        parts,
-        f"target {target.parts[0]}+{target.parts[1]}  fitness {target.fitness:.2f}",
-        (8, 22),
-        font,
-        0.6,
-        GREEN,
-        2,
-    )
+    label = f"target {target.parts[0]}+{target.parts[1]}  fitness {target.fitness:.2f}"
+    _text(parts, label, (8, 22), GREEN)
     footer = np.zeros((28, tool.shape[1] + parts.shape[1], 3), np.uint8)
     info = (
         f"seed {sample.job_seed} index {sample.scene_index}  noise {sample.noise['model']}  "
@@ -78,6 +92,15 @@ def draw_sample(sample: Sample) -> np.ndarray:
     )
     cv2.putText(footer, info[:160], (8, 19), font, 0.45, WHITE, 1)
     return np.vstack([np.hstack([tool, parts]), footer])
+
+
+def _text(image, text, origin, colour, scale=0.6, thickness=2) -> None:
+    """Text on a dark backdrop, readable on any colour of the depth map."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (w, h), base = cv2.getTextSize(text, font, scale, thickness)
+    x, y = origin
+    cv2.rectangle(image, (x - 3, y - h - 4), (x + w + 3, y + base + 1), (20, 20, 20), -1)
+    cv2.putText(image, text, (x, y), font, scale, colour, thickness)
 
 
 def write_preview(sample: Sample, path) -> None:
