@@ -5,7 +5,8 @@
 Prints one table per resolution: the rate, and the milliseconds per sample spent in each stage
 (mesh = building the reference tool; cut_label = cuts, candidates and IoU fitness; physics =
 both pybullet scenes; render = camera choice and both depth renders; noise = both noise passes).
-The rest (labels, bookkeeping) is the difference to the total.
+The rest (labels, bookkeeping) is the difference to the total. The stages are wall-clock;
+the CPU-time rate is what one core delivers even when other processes share the machine.
 """
 
 from __future__ import annotations
@@ -36,13 +37,15 @@ def main() -> None:
         config = GeneratorConfig(resolution=parse_resolution(res), noise=args.noise)
         generate_sample(config, 1000, 0)  # warm-up: GL context, imports
         stages = stage_timer()
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         for i in range(args.n):
             generate_sample(config, 0, i, stages=stages)
         total = time.perf_counter() - start
+        cpu = time.process_time() - cpu_start
         print(
-            f"\n{res} ({args.noise} noise): {args.n / total:.2f} samples/s "
-            f"({1000 * total / args.n:.1f} ms/sample)"
+            f"\n{res} ({args.noise} noise): {args.n / total:.2f} samples/s wall "
+            f"({1000 * total / args.n:.1f} ms/sample), {args.n / cpu:.2f} samples/s per CPU "
+            f"second of this process ({1000 * cpu / args.n:.1f} ms)"
         )
         for name, seconds in stages.items():
             print(f"  {name:10s} {1000 * seconds / args.n:7.1f} ms  {100 * seconds / total:5.1f} %")
