@@ -9,7 +9,7 @@ from . import combination as _combination  # noqa: F401  (registers the combo_* 
 from . import families as _families  # noqa: F401  (registers the families)
 from .base import FAMILIES, Builder, Family, Tool
 from .combination import PRIMITIVES, primitive_part
-from .imported import MeshLibrary, load_mesh_library
+from .imported import MeshLibrary, MeshSkippedWarning, load_mesh_library
 
 __all__ = [
     "FAMILIES",
@@ -17,6 +17,7 @@ __all__ = [
     "Builder",
     "Family",
     "MeshLibrary",
+    "MeshSkippedWarning",
     "Tool",
     "load_mesh_library",
     "primitive_part",
