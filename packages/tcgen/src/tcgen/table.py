@@ -15,6 +15,7 @@ from .construct import (
     RESCALED_RANGES,
     SCALE_RANGE,
     Candidate,
+    Cut,
     Table,
     best_pair,
     centre_of_mass,
@@ -27,6 +28,7 @@ from .construct import (
 )
 from .tools import FAMILIES, Tool
 
+P_JOINT_CUT = 0.7  # model-combination tools cut where their parts were joined
 P_SECOND_CUT = 0.3
 P_SUBSTITUTE = 0.35
 P_RESCALED = 0.3
@@ -45,7 +47,7 @@ def draw_table(
     primitive: ToolMaker,
 ) -> Table | None:
     """Candidates for `tool`, in random order, with fitness and a target; None to redraw."""
-    cut = random_cut(tool, rng)
+    cut = _construction_cut(tool, rng)
     if cut is None:
         return None
     joints = [cut.joint]
@@ -75,10 +77,33 @@ def draw_table(
     return Table(tool, joints, table_candidates, table_fitness, t)
 
 
+def _construction_cut(tool: Tool, rng: np.random.Generator) -> Cut | None:
+    """The target construction's cut: a model-combination tool is mostly split at its joint
+    (its parts are then the T/L/X/I parts it was combined from, as in the paper)."""
+    if tool.joint_x is not None and rng.random() < P_JOINT_CUT:
+        cut = cut_tool(tool, np.array([1.0, 0.0, 0.0]), _joint_fraction(tool))
+        if cut is not None:
+            return cut
+    return random_cut(tool, rng)
+
+
+def _joint_fraction(tool: Tool) -> float:
+    lo, hi = tool.bounds
+    return (tool.joint_x - lo[0]) / (hi[0] - lo[0])
+
+
+def _fraction_like(similar: Tool, tool: Tool, cut: Cut) -> float:
+    """Where to cut a similar tool so its part matches the original's: at its own joint if
+    the original was cut at its joint, else at the same fraction of its length."""
+    if tool.joint_x is not None and abs(cut.fraction - _joint_fraction(tool)) < 1e-12:
+        return _joint_fraction(similar)
+    return cut.fraction
+
+
 def _hard_distractors(
     rng: np.random.Generator,
     tool: Tool,
-    cut,
+    cut: Cut,
     parts: list[Candidate],
     joints: list[np.ndarray],
 ) -> list[Candidate]:
@@ -96,7 +121,7 @@ def _hard_distractors(
     family = FAMILIES.get(tool.family)
     if family is not None and rng.random() < P_SUBSTITUTE:
         similar = family.similar(tool.params, rng)
-        sub_cut = cut_tool(similar, cut.normal, cut.fraction)
+        sub_cut = cut_tool(similar, cut.normal, _fraction_like(similar, tool, cut))
         if sub_cut is not None:
             role = int(rng.integers(2))
             part = role_part(similar, sub_cut, role, rng.uniform(*SCALE_RANGE), "substitute", 0)

@@ -50,6 +50,8 @@ class Tool:
 
     `symmetry_axis` is (point, unit direction) when the whole tool is a solid of revolution,
     which makes a part cut square to that axis symmetric about it (DESIGN.md, "symmetry").
+    `joint_x` is set for the paper's model-combination tools: cut square there, the two parts
+    are the T/L/X/I parts the tool was combined from.
     """
 
     family: str
@@ -58,6 +60,7 @@ class Tool:
     pieces: list[np.ndarray]
     params: dict[str, float] = field(default_factory=dict)
     symmetry_axis: tuple[np.ndarray, np.ndarray] | None = None
+    joint_x: float | None = None  # where a model-combination tool's two parts meet, on x
 
     @property
     def volume(self) -> float:

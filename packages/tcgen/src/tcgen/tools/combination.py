@@ -128,7 +128,9 @@ def _combo_builder(head: str):
             add_part(b, "I", 0.0, hl, p["handle_radius"])
         bar = _bar(p, head, "head_")
         add_part(b, head, hl - OVERLAP, p["head_length"] + OVERLAP, p["head_radius"], **bar)
-        return b.build(name, p, source="combination")
+        tool = b.build(name, p, source="combination")
+        tool.joint_x = hl - OVERLAP / 2  # inside the overlap, so the cut face is one disc
+        return tool
 
     build.__name__ = build.__qualname__ = name
     build.__doc__ = f"A handle (I, or L with a grip bar at x = 0) joined end to end with a {head}."
