@@ -178,3 +178,13 @@ def test_refuses_to_mix_jobs(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert main(["shard", "--n", "3", "--out", str(out), "--noise", "none", *fake]) == 2
     assert "config" in capsys.readouterr().err
     assert (out / "manifest.json").read_text() == before
+
+
+def test_broken_manifest_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "job"
+    out.mkdir()
+    (out / "manifest.json").write_text("{not json")
+    assert main(["shard", "--n", "2", "--out", str(out), "--quiet"]) == 2
+    assert "manifest.json" in capsys.readouterr().err
+    assert main(["inspect", str(out)]) == 1
+    assert "manifest.json" in capsys.readouterr().err

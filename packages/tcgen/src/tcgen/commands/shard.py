@@ -94,6 +94,7 @@ def parse_args(args: argparse.Namespace) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from ..jobs import DEFAULT_SAMPLE_FN, JobError, JobMismatchError, check_out_dir, run_job
+    from ..shards import DatasetError
 
     try:
         job = parse_args(args)
@@ -133,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
             recycle_after=job["recycle_after"],
             log=lambda m: print(m, file=sys.stderr),
         )
-    except JobMismatchError as e:
+    except (JobMismatchError, DatasetError) as e:  # another job, or a broken manifest, in DIR
         print(f"tcgen shard: error: {e}", file=sys.stderr)
         return 2
     except JobError as e:
