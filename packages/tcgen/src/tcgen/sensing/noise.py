@@ -2,7 +2,8 @@
 
 The kinect model follows the structured-light sensor's known error sources, each with its
 parameters recorded in the sample:
-- axial noise growing with depth, sigma(z) = a + b (z - z0)^2 (Nguyen, Izadi and Lovell 2012);
+- axial noise growing with depth, sigma(z) = a + b (z - z0)^2 (Nguyen, Izadi and Lovell 2012),
+  correlated over a couple of pixels as the sensor's block matching makes it;
 - sub-pixel lateral jitter: each pixel reads the scene at a position shifted by N(0, s) px;
 - disparity quantisation: depth comes from disparity d = baseline * focal / z in steps of
   1/8 pixel, so depth takes discrete values that grow further apart with distance;
@@ -27,6 +28,7 @@ KINECT = {
     "axial_a": 0.0012,
     "axial_b": 0.0019,
     "axial_z0": 0.4,
+    "axial_correlation_px": 2.0,
     "lateral_sigma_px": 0.5,
     "baseline": 0.075,
     "focal_px": 580.0,
@@ -79,7 +81,7 @@ def _kinect(depth: np.ndarray, p: dict[str, Any], rng: np.random.Generator) -> n
     noise *= noise
     noise *= np.float32(p["axial_b"])
     noise += np.float32(p["axial_a"])
-    noise *= standard_normal(rng, z.shape)
+    noise *= correlated_normal(rng, z.shape, p["axial_correlation_px"])
     z += noise
     z = quantise_disparity(z, p["baseline"], p["focal_px"], p["disparity_step_px"])
     holes = _edge_holes(depth, p["edge_jump"])
@@ -99,6 +101,25 @@ def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndar
     """
     count = int(np.prod(shape))
     return np.take(_NORMAL_TABLE, np.frombuffer(rng.bytes(2 * count), np.uint16)).reshape(shape)
+
+
+def correlated_normal(
+    rng: np.random.Generator, shape: tuple[int, ...], sigma_px: float
+) -> np.ndarray:
+    """N(0, 1) deviates correlated over about `sigma_px` pixels (0: independent).
+
+    A structured-light sensor matches a window of its pattern per pixel, so neighbouring
+    pixels share most of their error; white noise blurred by a Gaussian of this width and
+    rescaled to unit variance (exactly: the kernel's squared weights sum to the variance it
+    leaves) reproduces that.
+    """
+    white = standard_normal(rng, shape)
+    if sigma_px <= 0:
+        return white
+    kernel = cv2.getGaussianKernel(2 * math.ceil(3 * sigma_px) + 1, sigma_px).astype(np.float32)
+    blurred = cv2.sepFilter2D(white, -1, kernel, kernel, borderType=cv2.BORDER_REFLECT)
+    blurred /= np.float32(np.sum(kernel**2))  # per-axis variance factor, squared, square-rooted
+    return blurred
 
 
 _NORMAL_TABLE = ndtri((np.arange(65536) + 0.5) / 65536).astype(np.float32)
