@@ -33,8 +33,16 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 
 demo: $(STAMP)
-	$(VENV)/bin/tcgen preview --seed 0 --index 0 --out $(DEMO_OUT)/preview.png
-	@echo "wrote $(DEMO_OUT)/preview.png"
+	$(VENV)/bin/tcgen shard --n 24 --shard-size 12 --out $(DEMO_OUT)/shards
+	$(VENV)/bin/tcgen inspect $(DEMO_OUT)/shards
+	$(VENV)/bin/tcgen preview $(DEMO_OUT)/shards --index 0 --out $(DEMO_OUT)/preview.png
+	@echo "demo: 24 samples in $(DEMO_OUT)/shards, sample 0 drawn in $(DEMO_OUT)/preview.png"
+
+# the small shard under datasets/samples that the docs and quick tries use
+sample-shard: $(STAMP)
+	rm -rf datasets/samples/kinect-320x240
+	$(VENV)/bin/tcgen shard --n 20 --resolution 320x240 --shard-size 20 --seed 0 \
+		--out datasets/samples/kinect-320x240 --quiet
 
 bench: $(STAMP)
 	$(PY) bench/gen_sample.py

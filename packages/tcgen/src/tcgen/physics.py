@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
+
+from .bullet import pybullet as pb
 
 TABLE_HALF_SIZE = 0.5  # the paper's 1 m x 1 m workbench; top face at z = 0
 TIME_STEP = 1.0 / 240.0

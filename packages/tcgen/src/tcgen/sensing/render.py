@@ -187,7 +187,7 @@ class PybulletRenderer:
     """pybullet's TinyRenderer: slower, needs no OpenGL; the reference for the EGL renderer."""
 
     def __init__(self) -> None:
-        import pybullet as pb
+        from ..bullet import pybullet as pb
 
         self.pb = pb
         self.client = pb.connect(pb.DIRECT)
