@@ -1,0 +1,76 @@
+"""Checkpoints: weights, optimiser, step, model config and data-stream state in one file.
+
+Written to a temporary name and renamed, so a checkpoint that exists is complete. Loading checks
+that the file is a tcmodel checkpoint and, where asked, of the expected variant, with a message
+that says what is wrong rather than a key error deep in `load_state_dict`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .config import ConfigError, ModelConfig
+
+FORMAT = "tcmodel-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, not ours, or not the model asked for."""
+
+
+def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
+    """Write `state` (with `model_config`, `model`, ...) atomically to `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": FORMAT, "version": VERSION, **state}, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read_checkpoint(path: str | Path, variant: str | None = None) -> dict[str, Any]:
+    """The checkpoint's dict, checked; `variant` (if given) must be the checkpoint's."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for a file that is not a checkpoint
+        raise CheckpointError(f"{path} is not a readable tcmodel checkpoint: {e}") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a tcmodel checkpoint")
+    if ckpt.get("version") != VERSION:
+        raise CheckpointError(
+            f"{path} is checkpoint format version {ckpt.get('version')}; "
+            f"this tcmodel reads {VERSION}"
+        )
+    try:
+        cfg = ModelConfig.from_dict(ckpt["model_config"])
+    except (ConfigError, KeyError, TypeError) as e:
+        raise CheckpointError(f"{path} has an unusable model config: {e}") from None
+    if variant is not None and cfg.variant != variant:
+        raise CheckpointError(
+            f"{path} is a {cfg.variant} checkpoint ({cfg.preset} preset), not {variant}"
+        )
+    ckpt["config"] = cfg
+    return ckpt
+
+
+def build_model(ckpt: dict[str, Any]) -> torch.nn.Module:
+    """The model of a checkpoint read by `read_checkpoint`, with its weights, in eval mode."""
+    from .model import TCGRCNN
+
+    model = TCGRCNN(ckpt["config"])
+    missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
+    if missing or unexpected:
+        raise CheckpointError(
+            f"checkpoint weights do not fit a {ckpt['config'].variant} model "
+            f"({len(missing)} missing, {len(unexpected)} unexpected, e.g. "
+            f"{(missing or unexpected)[0]})"
+        )
+    return model.eval()

@@ -1,0 +1,161 @@
+"""Model configuration: the four variants of the paper's Table I and the size presets.
+
+A `ModelConfig` is everything needed to rebuild a model's modules; checkpoints store it as a
+plain dict, so a checkpoint can be loaded without knowing how it was trained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+# variant -> (relation module, RoI kind); "none" means the heads read the pair feature directly
+VARIANTS: dict[str, tuple[str, str]] = {
+    "tc-rcnn-or": ("none", "original"),
+    "tc-rcnn-sr": ("none", "square"),
+    "tc-grcnn-or": ("ggnn", "original"),
+    "tc-grcnn-sr": ("ggnn", "square"),
+}
+# how Table I spells each variant, for the markdown report
+PAPER_NAMES = {
+    "tc-rcnn-or": "TC-RCNN(OR)",
+    "tc-rcnn-sr": "TC-RCNN(SR)",
+    "tc-grcnn-or": "TC-GRCNN(OR)",
+    "tc-grcnn-sr": "TC-GRCNN(SR)",
+}
+REFERENCE_WIDTH = 640  # the paper's SR sides and anchor sizes are given at 640x480
+
+
+class ConfigError(ValueError):
+    """A variant, preset or option the model cannot be built with."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes and switches of one TC-GRCNN model; pixels are at the model's input resolution."""
+
+    variant: str = "tc-grcnn-sr"
+    preset: str = "small"
+    input_size: tuple[int, int] = (320, 240)  # (width, height) the depth maps are resized to
+    backbone: str = "mini"  # "mini" (width-reduced ResNet of BasicBlocks) or "resnet101"
+    widths: tuple[int, int, int, int] = (16, 32, 64, 128)  # mini only: planes of layer1..4
+    blocks: tuple[int, int, int, int] = (1, 1, 1, 1)  # mini only: blocks of layer1..4
+    stem_width: int = 16  # mini only
+    layer3_stride: int = 2  # 1 keeps the trunk at stride 8 for tiny inputs
+    norm: str = "group"  # "group" (batch-size independent, trains from scratch) or "batch"
+    # SR RoI sides at 640 px width, scaled with the input width (the paper: 200 parts, 300 tool)
+    sr_part: float = 200.0
+    sr_tool: float = 300.0
+    roi_size: int = 7
+    # RPN: anchor sizes at 640 px width (scaled like the SR sides); wide ratios for long thin parts
+    anchor_sizes: tuple[float, ...] = (32.0, 64.0, 128.0, 256.0)
+    aspect_ratios: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
+    rpn_pre_nms: tuple[int, int] = (1000, 500)  # (training, testing)
+    rpn_post_nms: tuple[int, int] = (200, 100)
+    rpn_batch_per_image: int = 256
+    rpn_nms: float = 0.7
+    # anchors between the two IoUs are ignored; a narrow band teaches the RPN that half a part
+    # is not a part (there is no second box stage to learn it)
+    rpn_fg_iou: float = 0.6
+    rpn_bg_iou: float = 0.5
+    # detections that become candidate parts at evaluation
+    det_score: float = 0.5
+    det_nms: float = 0.4
+    det_contained: float = 0.7  # drop a detection whose area lies this much inside a better one
+    max_parts: int = 8
+    # pair branch
+    hidden: int = 128  # GGNN hidden size
+    ggnn_steps: int = 5  # T in equations (2)-(3)
+    aggregate: str = "sum"  # "sum" as equation (2), or "mean" over the other nodes
+    box_jitter: float = 0.1
+    hard_negatives: int = 2  # false detections added to each training sample's candidates  # std of GT box jitter during training, as a fraction of the box size
+    depth_scale: float = 0.05  # metres of height above the table that map to 1.0 at the input
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"unknown variant {self.variant!r}; one of {', '.join(VARIANTS)}")
+        if self.backbone not in ("mini", "resnet101"):
+            raise ConfigError(f"unknown backbone {self.backbone!r}; one of mini, resnet101")
+        if self.norm not in ("group", "batch"):
+            raise ConfigError(f"unknown norm {self.norm!r}; one of group, batch")
+        if self.aggregate not in ("sum", "mean"):
+            raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
+        if self.max_parts < 2:
+            raise ConfigError("max_parts must be at least 2: a pair needs two parts")
+
+    @property
+    def relation(self) -> str:
+        return VARIANTS[self.variant][0]
+
+    @property
+    def rois(self) -> str:
+        return VARIANTS[self.variant][1]
+
+    @property
+    def scale(self) -> float:
+        """Input width over the paper's 640: pixel sizes given at 640 px are multiplied by it."""
+        return self.input_size[0] / REFERENCE_WIDTH
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"unknown model config keys: {', '.join(unknown)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**kw)
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's model: ResNet-101 trunk at 640x480, SR RoIs 200/300 px.
+    "paper": {
+        "input_size": (640, 480),
+        "backbone": "resnet101",
+        "hidden": 1024,
+        "rpn_pre_nms": (2000, 1000),
+        "rpn_post_nms": (300, 100),
+    },
+    # Sized for a 2-core CPU: one training step (batch 2) well under a second.
+    "small": {
+        "input_size": (256, 192),
+        "backbone": "mini",
+        "stem_width": 16,
+        "widths": (16, 32, 64, 128),
+        "blocks": (1, 1, 1, 1),
+        "hidden": 128,
+        "rpn_pre_nms": (600, 300),
+        "rpn_post_nms": (100, 50),
+        "rpn_batch_per_image": 128,
+    },
+    # For tests: overfits a handful of samples in about a minute on a CPU.
+    "tiny": {
+        "input_size": (128, 96),
+        "backbone": "mini",
+        "stem_width": 16,
+        "widths": (16, 24, 48, 64),
+        "blocks": (1, 1, 1, 1),
+        "layer3_stride": 1,
+        "hidden": 64,
+        "rpn_pre_nms": (300, 200),
+        "rpn_post_nms": (60, 40),
+        "rpn_batch_per_image": 256,
+    },
+}
+
+
+def model_config(
+    variant: str = "tc-grcnn-sr", preset: str = "small", **overrides: Any
+) -> ModelConfig:
+    """The config of `variant` at `preset`, with any field overridden by keyword."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; one of {', '.join(PRESETS)}")
+    return ModelConfig(variant=variant, preset=preset, **{**PRESETS[preset], **overrides})

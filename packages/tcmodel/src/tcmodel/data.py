@@ -1,0 +1,378 @@
+"""Samples -> model inputs and targets, and a streaming dataset over `tcgen` shards.
+
+The stream is split across DDP ranks and DataLoader workers ("consumers") by contiguous ranges of
+a per-epoch shard order, so each consumer reads few shards nearly in order; a seeded shuffle
+buffer mixes within a range. The order of every epoch is a pure function of (seed, epoch,
+consumer), so resuming is replaying the order and skipping what was already consumed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tcgen import Sample
+from torch.utils.data import IterableDataset, get_worker_info
+
+from .model.transform import prepare_depth, scale_boxes, scale_points
+
+
+class Reader(Protocol):
+    """What the dataset needs of `tcgen.shards.ShardReader`."""
+
+    scene_indices: Sequence[int]
+    metadata: dict[str, Any]
+
+    def __getitem__(self, scene_index: int) -> Sample: ...
+
+    def __iter__(self) -> Iterator[Sample]: ...
+
+
+class DataError(ValueError):
+    """Shards that cannot be trained or evaluated on; the message says which and why."""
+
+
+def resolve(spec: str | Path | Sequence[str | Path]) -> list[Path]:
+    """Shard files of a glob, a directory, a file or a list, through tcgen's reader."""
+    from tcgen.shards import resolve_shards
+
+    try:
+        return list(resolve_shards(spec))
+    except FileNotFoundError as e:
+        raise DataError(f"no shards found for {spec!s}: {e}") from None
+
+
+def open_reader(path: Path) -> Reader:
+    """tcgen's reader, with a broken or wrong-schema shard turned into a DataError."""
+    from tcgen.shards import ShardError, ShardReader
+
+    try:
+        return ShardReader(path)
+    except ShardError as e:
+        raise DataError(f"cannot read shard {path}: {e}") from None
+
+
+# --------------------------------------------------------------------------------- encoding
+
+
+@dataclass
+class Augment:
+    """Optional depth augmentation: extra Gaussian noise (metres) and a zoom about the centre."""
+
+    noise: float = 0.002
+    zoom: float = 0.1  # scale drawn from [1 - zoom, 1 + zoom]
+
+    def __call__(
+        self,
+        x: torch.Tensor,
+        target: dict[str, torch.Tensor],
+        rng: np.random.Generator,
+        depth_scale: float,
+    ) -> torch.Tensor:
+        if self.noise > 0:
+            noise = torch.from_numpy(
+                rng.normal(0, self.noise / depth_scale, x.shape).astype(np.float32)
+            )
+            x = x + noise * (x != 0)
+        if self.zoom > 0:
+            s = float(rng.uniform(1 - self.zoom, 1 + self.zoom))
+            x = zoom(x, s)
+            _, h, w = x.shape
+            c = torch.tensor([w / 2, h / 2])
+            for key in ("tool_box", "part_boxes"):
+                b = target[key].view(-1, 2, 2)
+                b = ((b - c) * s + c).view(-1, 4)
+                target[key] = torch.stack(
+                    [
+                        b[:, 0].clamp(0, w),
+                        b[:, 1].clamp(0, h),
+                        b[:, 2].clamp(0, w),
+                        b[:, 3].clamp(0, h),
+                    ],
+                    1,
+                )
+            target["attach_uv"] = (target["attach_uv"] + 0.5 - c) * s + c - 0.5
+        return x
+
+
+def zoom(x: torch.Tensor, s: float) -> torch.Tensor:
+    """(1, h, w) zoomed by s about the centre, same size, padded with table level (0)."""
+    _, h, w = x.shape
+    theta = torch.tensor([[[1 / s, 0, 0], [0, 1 / s, 0]]], dtype=x.dtype)
+    grid = F.affine_grid(theta, [1, 1, h, w], align_corners=False)
+    return F.grid_sample(x[None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)[
+        0
+    ]
+
+
+def encode(
+    sample: Sample,
+    input_size: tuple[int, int],
+    depth_scale: float,
+    augment: Augment | None = None,
+    rng: np.random.Generator | None = None,
+    shuffle_parts: bool = False,
+) -> dict[str, Any]:
+    """One sample -> {"tool", "parts": (1, h, w) inputs, "target": labels in input pixels, "meta"}.
+
+    `shuffle_parts` lists the parts in a random order (from `rng`): at evaluation they come in the
+    RPN's score order, so the pair branch must not learn anything from the order of the labels.
+
+    Pair labels are reordered to the model's pair order: (0,1), (0,2), ..., (1,2), ...
+    """
+    tool, (sx, sy) = prepare_depth(sample.tool_depth, input_size, depth_scale)
+    parts_image, _ = prepare_depth(sample.parts_depth, input_size, depth_scale)
+    n = len(sample.parts)
+    if n < 2:
+        raise DataError(f"sample {sample.scene_index} has {n} parts; a pair needs two")
+    rng = rng if rng is not None else np.random.default_rng()
+    parts = [sample.parts[k] for k in (rng.permutation(n) if shuffle_parts else range(n))]
+    index = {p.index: k for k, p in enumerate(parts)}
+    by_pair = {tuple(sorted(index[i] for i in p.parts)): p for p in sample.pairs}
+    order = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    missing = [ij for ij in order if ij not in by_pair]
+    if missing:
+        raise DataError(f"sample {sample.scene_index} lacks pair labels for {missing}")
+    labels = [by_pair[ij] for ij in order]
+    targets = [k for k, p in enumerate(labels) if p.target]
+    if len(targets) != 1:
+        raise DataError(f"sample {sample.scene_index} has {len(targets)} target pairs, not one")
+
+    uv = torch.zeros((len(order), 2, 2))
+    q = torch.zeros((len(order), 2, 4))
+    q[..., 3] = 1.0
+    geometry = torch.zeros(len(order), dtype=torch.bool)
+    for k, ((i, _), p) in enumerate(zip(order, labels, strict=True)):
+        if p.fitness > 0 and p.attach_uv is not None and p.quaternions is not None:
+            # labels list the geometry in the order of p.parts; the model's order is (i, j)
+            flip = index[p.parts[0]] != i
+            a_uv, a_q = list(p.attach_uv), list(p.quaternions)
+            if flip:
+                a_uv, a_q = a_uv[::-1], a_q[::-1]
+            uv[k] = torch.tensor(a_uv, dtype=torch.float32)
+            q[k] = torch.tensor(a_q, dtype=torch.float32)
+            geometry[k] = True
+    target = {
+        "tool_box": scale_boxes(torch.tensor([sample.tool.box], dtype=torch.float32), sx, sy),
+        "part_boxes": scale_boxes(
+            torch.tensor([p.box for p in parts], dtype=torch.float32), sx, sy
+        ),
+        "fitness": torch.tensor([p.fitness for p in labels], dtype=torch.float32),
+        "target": torch.tensor(targets[0]),
+        "attach_uv": scale_points(uv, sx, sy),
+        "quaternions": q,
+        "geometry": geometry,
+    }
+    if augment is not None:
+        tool = augment(tool, target, rng, depth_scale)
+        parts_image = augment(parts_image, target, rng, depth_scale)
+    meta = {
+        "job_seed": sample.job_seed,
+        "scene_index": sample.scene_index,
+        "scale": (sx, sy),
+        "native_size": (sample.camera.width, sample.camera.height),
+    }
+    return {"tool": tool, "parts": parts_image, "target": target, "meta": meta}
+
+
+@dataclass
+class Batch:
+    tool: torch.Tensor  # (B, 1, h, w)
+    parts: torch.Tensor
+    targets: list[dict[str, torch.Tensor]]
+    meta: list[dict[str, Any]]
+    samples: list[Sample] = field(default_factory=list)  # only when the dataset keeps them
+
+    def to(self, device: torch.device | str) -> Batch:
+        return Batch(
+            self.tool.to(device),
+            self.parts.to(device),
+            [{k: v.to(device) for k, v in t.items()} for t in self.targets],
+            self.meta,
+            self.samples,
+        )
+
+    def __len__(self) -> int:
+        return self.tool.shape[0]
+
+
+def collate(items: list[dict[str, Any]]) -> Batch:
+    return Batch(
+        tool=torch.stack([it["tool"] for it in items]),
+        parts=torch.stack([it["parts"] for it in items]),
+        targets=[it["target"] for it in items],
+        meta=[it["meta"] for it in items],
+        samples=[it["sample"] for it in items if "sample" in it],
+    )
+
+
+# --------------------------------------------------------------------------------- streaming
+
+
+def epoch_order(
+    sizes: Sequence[int],
+    consumers: int,
+    consumer: int,
+    seed: int,
+    epoch: int,
+    shuffle: bool,
+    buffer: int,
+) -> list[tuple[int, int]]:
+    """(shard, position-in-shard) in the order `consumer` yields them in `epoch`.
+
+    Every item of the epoch goes to exactly one consumer; consumers get equal shares (+-1).
+    """
+    rng = np.random.default_rng([seed, epoch])
+    shard_order = rng.permutation(len(sizes)) if shuffle else np.arange(len(sizes))
+    items = [(int(s), k) for s in shard_order for k in range(sizes[s])]
+    lo = len(items) * consumer // consumers
+    hi = len(items) * (consumer + 1) // consumers
+    mine = items[lo:hi]
+    if not shuffle or buffer <= 1:
+        return mine
+    rng = np.random.default_rng([seed, epoch, consumer])
+    out: list[tuple[int, int]] = []
+    pool: list[tuple[int, int]] = []
+    for it in mine:
+        pool.append(it)
+        if len(pool) >= buffer:
+            out.append(pool.pop(int(rng.integers(len(pool)))))
+    while pool:
+        out.append(pool.pop(int(rng.integers(len(pool)))))
+    return out
+
+
+def distributed_rank() -> tuple[int, int]:
+    """(rank, world size) of this process; (0, 1) outside torch.distributed."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+class ShardDataset(IterableDataset):
+    """Streams encoded samples from shards; `epochs=None` streams forever (for training).
+
+    Each yielded item carries `meta["stream"] = (consumer, epoch, position)`; feed the items a
+    training loop consumed to `DataState.update`, and a `DataState` to `resume`, to continue
+    exactly where it stopped (same seed, ranks and workers).
+    """
+
+    def __init__(
+        self,
+        shards: str | Path | Sequence[str | Path],
+        input_size: tuple[int, int],
+        depth_scale: float = 0.05,
+        *,
+        shuffle: bool = True,
+        buffer: int = 64,
+        seed: int = 0,
+        epochs: int | None = None,
+        augment: Augment | None = None,
+        keep_sample: bool = False,
+        rank: int | None = None,
+        world_size: int | None = None,
+        reader: Callable[[Path], Reader] = open_reader,
+        paths: Sequence[Path] | None = None,
+    ) -> None:
+        super().__init__()
+        self.paths = list(paths) if paths is not None else resolve(shards)
+        if not self.paths:
+            raise DataError(f"no shards found for {shards!s}")
+        self.reader = reader
+        readers = [reader(p) for p in self.paths]
+        self.scenes = [list(r.scene_indices) for r in readers]
+        self.metadata = [dict(r.metadata) for r in readers]
+        for p, m in zip(self.paths, self.metadata, strict=True):
+            version = m.get("schema_version", 1)
+            if version != 1:
+                raise DataError(f"shard {p} has schema_version {version}; tcmodel reads version 1")
+        self.input_size = tuple(input_size)
+        self.depth_scale = depth_scale
+        self.shuffle, self.buffer, self.seed, self.epochs = shuffle, buffer, seed, epochs
+        self.augment, self.keep_sample = augment, keep_sample
+        r, w = distributed_rank()
+        self.rank = r if rank is None else rank
+        self.world_size = w if world_size is None else world_size
+        self.start: dict[int, tuple[int, int]] = {}  # consumer -> (epoch, position)
+
+    def __len__(self) -> int:
+        """Samples in one epoch, all consumers together."""
+        return sum(len(s) for s in self.scenes)
+
+    def resume(self, state: DataState) -> None:
+        """Continue each consumer from the (epoch, position) recorded in `state`."""
+        self.start = dict(state.positions)
+
+    def _consumer(self) -> tuple[int, int]:
+        info = get_worker_info()
+        workers, worker = (info.num_workers, info.id) if info is not None else (1, 0)
+        return self.rank * workers + worker, self.world_size * workers
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        consumer, consumers = self._consumer()
+        if len(self) < consumers:
+            raise DataError(
+                f"{len(self)} samples cannot feed {consumers} consumers (ranks x workers)"
+            )
+        sizes = [len(s) for s in self.scenes]
+        readers: dict[int, Reader] = {}
+        epoch, skip = self.start.get(consumer, (0, 0))
+        while self.epochs is None or epoch < self.epochs:
+            order = epoch_order(
+                sizes, consumers, consumer, self.seed, epoch, self.shuffle, self.buffer
+            )
+            for pos in range(skip, len(order)):
+                shard, k = order[pos]
+                if shard not in readers:
+                    readers[shard] = self.reader(self.paths[shard])
+                sample = readers[shard][self.scenes[shard][k]]
+                rng = np.random.default_rng([self.seed, epoch, consumer, pos])
+                item = encode(
+                    sample, self.input_size, self.depth_scale, self.augment, rng, self.shuffle
+                )
+                item["meta"]["stream"] = (consumer, epoch, pos)
+                item["meta"]["shard"] = str(self.paths[shard])
+                if self.keep_sample:
+                    item["sample"] = sample
+                yield item
+            epoch, skip = epoch + 1, 0
+
+
+@dataclass
+class DataState:
+    """Where each consumer of a stream has got to: consumer -> (epoch, next position)."""
+
+    positions: dict[int, tuple[int, int]] = field(default_factory=dict)
+
+    def update(self, meta: Sequence[dict[str, Any]]) -> None:
+        for m in meta:
+            consumer, epoch, pos = m["stream"]
+            if (epoch, pos + 1) > self.positions.get(consumer, (-1, -1)):
+                self.positions[consumer] = (epoch, pos + 1)
+
+    def merge(self, other: DataState) -> None:
+        for c, p in other.positions.items():
+            if p > self.positions.get(c, (-1, -1)):
+                self.positions[c] = p
+
+    def to_dict(self) -> dict[str, list[int]]:
+        return {str(c): list(p) for c, p in sorted(self.positions.items())}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Sequence[int]]) -> DataState:
+        return cls({int(c): (int(p[0]), int(p[1])) for c, p in d.items()})
+
+    @property
+    def samples_seen(self) -> int:
+        """A rough count for logs (exact within an epoch)."""
+        return sum(p for _, p in self.positions.values())
+
+
+def steps_per_epoch(n_samples: int, batch_size: int, world_size: int) -> int:
+    return max(1, math.ceil(n_samples / (batch_size * world_size)))

@@ -1,0 +1,96 @@
+"""`tcmodel eval`: the metrics of DESIGN.md on held-out samples, with the RPN's boxes, batch 1.
+
+fps counts whole predictions (both depth maps prepared, the forward, the mapping back to pixels)
+after a few warm-up samples, as a robot calling the model would see it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from tcgen import Sample
+
+from .config import PAPER_NAMES
+from .metrics import score_sample, summarise
+from .predict import Predictor, load
+
+WARMUP = 3
+
+
+def iter_samples(
+    shards: str | Path | Sequence[str | Path], limit: int | None = None
+) -> Iterator[Sample]:
+    """Samples of the shards in order (shard by shard, scene order), at most `limit`."""
+    from .data import open_reader, resolve
+
+    n = 0
+    for path in resolve(shards):
+        for sample in open_reader(path):  # type: ignore[attr-defined]
+            if limit is not None and n >= limit:
+                return
+            yield sample
+            n += 1
+
+
+def evaluate(
+    predictor: Predictor, samples: Iterable[Sample], limit: int | None = None
+) -> dict[str, Any]:
+    """The report of one model on `samples` (see DESIGN.md, "Reports")."""
+    scores, times = [], []
+    for k, sample in enumerate(samples):
+        if limit is not None and k >= limit:
+            break
+        t0 = time.perf_counter()
+        result = predictor.predict_sample(sample)
+        times.append(time.perf_counter() - t0)
+        scores.append(score_sample(result.prediction, sample))
+    timed = times[WARMUP:] if len(times) > WARMUP else times
+    cfg = predictor.cfg
+    return {
+        "variant": cfg.variant,
+        **summarise(scores),
+        "fps": len(timed) / sum(timed) if timed and sum(timed) > 0 else None,
+        "preset": cfg.preset,
+    }
+
+
+def evaluate_checkpoint(
+    ckpt: str | Path,
+    shards: str | Path | Sequence[str | Path],
+    limit: int | None = None,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    predictor = load(ckpt, device=device)
+    report = evaluate(predictor, iter_samples(shards, limit))
+    report["ckpt"] = str(ckpt)
+    return report
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def _num(x: float | None, digits: int = 2) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def markdown_table(reports: Sequence[dict[str, Any]]) -> str:
+    """Reports as the paper's Table I (ATS values in percent), plus our fairer columns."""
+    head = (
+        "| Algorithm | ATS | ATS-T(0.5) | ATS-T(0.7) | ATS-T(0.9) | APE | RQE | Speed(fps) "
+        "| APE (eucl. px) | rot (deg) | box AP50 | samples |"
+    )
+    rows = [head, "|" + "---|" * 12]
+    for r in reports:
+        t = r["ats_t"]
+        rows.append(
+            f"| {PAPER_NAMES.get(r['variant'], r['variant'])} | {_pct(r['ats'])} "
+            f"| {_pct(t['0.5'])} "
+            f"| {_pct(t['0.7'])} | {_pct(t['0.9'])} | {_num(r['ape_px'])} | {_num(r['rqe'])} "
+            f"| {_num(r['fps'], 1)} | {_num(r['ape_euclid_px'])} | {_num(r['rot_deg'], 1)} "
+            f"| {_pct(r['box_ap50'])} | {r['samples']} |"
+        )
+    return "\n".join(rows) + "\n"

@@ -1,0 +1,45 @@
+"""Pair features: every unordered pair (i, j), i < j, of one sample's parts, with its tool.
+
+Each pair's feature is [part i; part j; tool] RoI features stacked on channels and passed through
+layer4 (the paper's Fig. 3). Pairs are listed sample after sample, (0,1), (0,2), ..., (1,2), ...:
+the same order as the dataset's pair labels, so outputs and targets line up without a lookup.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ..config import ModelConfig
+from .trunk import PairLayer4
+
+
+def enumerate_pairs(counts: list[int], device: torch.device | None = None) -> tuple[Tensor, Tensor]:
+    """(P, 2) part indices within each sample, i < j, and the (P,) sample each pair belongs to."""
+    pairs, owner = [], []
+    for s, n in enumerate(counts):
+        ij = torch.triu_indices(n, n, offset=1, device=device).T
+        pairs.append(ij)
+        owner.append(torch.full((ij.shape[0],), s, dtype=torch.long, device=device))
+    if not pairs:
+        return torch.zeros((0, 2), dtype=torch.long), torch.zeros((0,), dtype=torch.long)
+    return torch.cat(pairs), torch.cat(owner)
+
+
+class PairFeatures(nn.Module):
+    """Pooled part and tool features -> one vector per pair (phi(p_i) in equation (1))."""
+
+    def __init__(self, cfg: ModelConfig, trunk_channels: int) -> None:
+        super().__init__()
+        self.layer4 = PairLayer4(cfg, trunk_channels)
+        self.out_features = self.layer4.out_features
+
+    def forward(
+        self, parts: Tensor, tool: Tensor, counts: list[int], pairs: Tensor, owner: Tensor
+    ) -> Tensor:
+        """parts: (sum counts, C, 7, 7); tool: (B, C, 7, 7); pairs, owner from enumerate_pairs."""
+        offsets = torch.tensor([0, *counts], device=parts.device).cumsum(0)[:-1]
+        first = offsets[owner] + pairs[:, 0]
+        second = offsets[owner] + pairs[:, 1]
+        stacked = torch.cat([parts[first], parts[second], tool[owner]], dim=1)
+        return self.layer4(stacked)

@@ -1,0 +1,56 @@
+"""Depth maps in metres -> the trunk's normalised, fixed-size input, and pixels back again.
+
+The table is the bulk of every depth map, so the per-image median of the valid depths is the table
+level whatever the camera height; heights above it (in units of `depth_scale`) are what the trunk
+sees. Holes (depth 0) read as table level rather than as a cliff. Sizes are kept as they are in
+the image (the resize is the same for every sample of a camera), which SR RoIs rely on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+
+def normalise_depth(depth_m: torch.Tensor, depth_scale: float) -> torch.Tensor:
+    """(H, W) depth in metres, 0 = no reading -> (H, W) height above the table / depth_scale."""
+    valid = depth_m > 0
+    if not bool(valid.any()):
+        return torch.zeros_like(depth_m)
+    table = depth_m[valid].median()
+    x = (table - depth_m) / depth_scale
+    x = torch.where(valid, x, torch.zeros_like(x))
+    return x.clamp_(-4.0, 12.0)
+
+
+def prepare_depth(
+    depth: np.ndarray | torch.Tensor, input_size: tuple[int, int], depth_scale: float
+) -> tuple[torch.Tensor, tuple[float, float]]:
+    """Depth (uint16 millimetres or float metres, (H, W)) -> ((1, h, w) input, (sx, sy)).
+
+    (sx, sy) multiply native pixel coordinates into input ones.
+    """
+    if isinstance(depth, np.ndarray):
+        if depth.ndim != 2:
+            raise ValueError(f"a depth map is (H, W); got shape {depth.shape}")
+        if depth.dtype == np.uint16:
+            depth = depth.astype(np.float32) / 1000.0
+        depth = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))
+    depth = depth.float()
+    h0, w0 = depth.shape
+    w, h = input_size
+    x = normalise_depth(depth, depth_scale)[None, None]
+    if (h0, w0) != (h, w):
+        x = F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
+    return x[0], (w / w0, h / h0)
+
+
+def scale_boxes(boxes: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
+    """Boxes (..., 4) x1 y1 x2 y2 scaled by (sx, sy): edges scale, so x2 stays exclusive."""
+    return boxes * boxes.new_tensor([sx, sy, sx, sy])
+
+
+def scale_points(uv: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
+    """Pixel centres (..., 2) scaled by (sx, sy); centres sit half a pixel in from the edges."""
+    return (uv + 0.5) * uv.new_tensor([sx, sy]) - 0.5

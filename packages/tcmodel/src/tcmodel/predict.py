@@ -1,0 +1,135 @@
+"""Predictions in the sample's own pixels, and the Python API `load(ckpt).predict(...)`.
+
+The model works at its preset's input size; everything returned here is mapped back to the
+pixels of the depth maps given, boxes ranked by objectness and pairs ranked by fitness score.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tcgen import Camera, Sample
+
+from .checkpoint import build_model, read_checkpoint
+from .config import ModelConfig
+from .metrics import Prediction
+from .model.transform import prepare_depth
+
+
+def to_native(out: dict[str, Any], scale: tuple[float, float]) -> Prediction:
+    """One sample's `TCOutput.sample(s)` (input pixels) -> a `Prediction` in native pixels."""
+    sx, sy = scale
+    box = np.array([sx, sy, sx, sy])
+    uv = out["attach_uv"].numpy().astype(np.float64)
+    q = out["quaternions"].numpy().astype(np.float64)
+    q = np.where(q[..., 3:4] < 0, -q, q)  # canonical sign, w >= 0
+    n = len(out["part_boxes"])
+    return Prediction(
+        tool_box=out["tool_box"].numpy()[0].astype(np.float64) / box,
+        tool_score=float(out["tool_score"][0]) if "tool_score" in out else 1.0,
+        part_boxes=out["part_boxes"].numpy().astype(np.float64) / box,
+        part_scores=out["part_scores"].numpy().astype(np.float64)
+        if "part_scores" in out
+        else np.ones(n),
+        pairs=out["pairs"].numpy(),
+        scores=out["scores"].numpy().astype(np.float64),
+        attach_uv=(uv + 0.5) / np.array([sx, sy]) - 0.5,
+        quaternions=q,
+    )
+
+
+def backproject(depth_m: np.ndarray, uv: np.ndarray, camera: Camera) -> list[float] | None:
+    """Camera-frame point at pixel uv, its depth read at the nearest pixel; None on a hole."""
+    h, w = depth_m.shape
+    u, v = round(float(uv[0])), round(float(uv[1]))
+    if not (0 <= u < w and 0 <= v < h) or depth_m[v, u] <= 0:
+        return None
+    z = float(depth_m[v, u])
+    K = camera.intrinsics
+    return [(uv[0] - K[0, 2]) * z / K[0, 0], (uv[1] - K[1, 2]) * z / K[1, 1], z]
+
+
+@dataclass
+class Result:
+    """A prediction plus what is needed to report it: `to_dict()` is `tcmodel predict`'s JSON."""
+
+    prediction: Prediction
+    parts_depth_m: np.ndarray
+    camera: Camera | None = None
+
+    def ranked(self) -> list[dict[str, Any]]:
+        p = self.prediction
+        out = []
+        for k in np.argsort(-p.scores, kind="stable"):
+            item: dict[str, Any] = {
+                "parts": [int(p.pairs[k][0]), int(p.pairs[k][1])],
+                "score": float(p.scores[k]),
+                "attach_uv": p.attach_uv[k].round(2).tolist(),
+                "quaternions": p.quaternions[k].round(5).tolist(),
+            }
+            if self.camera is not None:
+                item["attach_xyz"] = [
+                    backproject(self.parts_depth_m, p.attach_uv[k][m], self.camera)
+                    for m in range(2)
+                ]
+            out.append(item)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        p = self.prediction
+        return {
+            "tool": {"box": p.tool_box.round(2).tolist(), "score": float(p.tool_score)},
+            "parts": [
+                {"index": i, "box": b.round(2).tolist(), "score": float(s)}
+                for i, (b, s) in enumerate(zip(p.part_boxes, p.part_scores, strict=True))
+            ],
+            "pairs": self.ranked(),
+        }
+
+
+def _metres(depth: np.ndarray) -> np.ndarray:
+    depth = np.asarray(depth)
+    return (
+        depth.astype(np.float32) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float32)
+    )
+
+
+class Predictor:
+    """A trained model and its config, ready to predict on depth maps of any size."""
+
+    def __init__(
+        self, model: torch.nn.Module, cfg: ModelConfig, device: str | torch.device = "cpu"
+    ) -> None:
+        self.model = model.to(device).eval()
+        self.cfg = cfg
+        self.device = torch.device(device)
+
+    @torch.no_grad()
+    def predict(
+        self, tool_depth: np.ndarray, parts_depth: np.ndarray, camera: Camera | dict | None = None
+    ) -> Result:
+        """Depth maps (H, W), uint16 millimetres or float metres, of the same camera."""
+        if isinstance(camera, dict):
+            camera = Camera(
+                camera["width"], camera["height"], list(camera["K"]), camera.get("pose_world")
+            )  # type: ignore[arg-type]
+        tool_d, parts_d = _metres(tool_depth), _metres(parts_depth)
+        tool, scale = prepare_depth(tool_d, self.cfg.input_size, self.cfg.depth_scale)
+        parts, _ = prepare_depth(parts_d, self.cfg.input_size, self.cfg.depth_scale)
+        out = self.model(tool[None].to(self.device), parts[None].to(self.device))
+        return Result(to_native(out.sample(0), scale), parts_d, camera)
+
+    def predict_sample(self, sample: Sample) -> Result:
+        return self.predict(sample.tool_depth, sample.parts_depth, sample.camera)
+
+
+def load(
+    ckpt: str | Path, device: str | torch.device = "cpu", variant: str | None = None
+) -> Predictor:
+    """A `Predictor` from a checkpoint file (`tcmodel train`'s last.pt or best.pt)."""
+    state = read_checkpoint(ckpt, variant)
+    return Predictor(build_model(state), state["config"], device)
