@@ -1,7 +1,8 @@
 """Local, parallel, resumable generation of a job: N samples into shards in one directory.
 
-`run_job` is what `tcgen shard`, the HTTP service and a future Ray backend call. The unit of
-work is one sample: a worker process calls the sample function for scene k, encodes and
+`run_job` is what `tcgen shard` and the HTTP service call; `jobs_ray.run_job_ray` is its twin on
+a Ray cluster, sharing `open_job_dir` (lock, resume, the manifest). The unit of work here is one
+sample: a worker process calls the sample function for scene k, encodes and
 zstd-compresses it into an MCAP chunk (`make_encoded_sample`) and sends those bytes back; the
 parent only appends chunks in scene order, closes each shard (fsync, rename) and then records
 it in the manifest. Workers never touch the disk, so a killed job leaves at most one hidden
@@ -24,7 +25,7 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ from .shards.manifest import Manifest, ShardEntry, plan_shards
 from .shards.writer import (
     DEFAULT_ZSTD_LEVEL,
     EncodedSample,
+    ShardInfo,
     ShardWriter,
     encode_sample,
     shard_metadata,
@@ -42,6 +44,7 @@ from .shards.writer import (
 from .version import __version__
 
 SampleFn = Callable[[GeneratorConfig, int, int], Sample]
+Workers = int | Callable[[], int]  # a fixed count, or a live budget read while the job runs
 DEFAULT_SAMPLE_FN = "tcgen.generate:generate_sample"
 DEFAULT_RECYCLE_AFTER = 500  # samples per worker process before it is replaced
 PREFETCH = 2  # tasks queued per worker, so it never waits for the parent
@@ -67,6 +70,7 @@ class Progress:
     shards_total: int
     generated: int  # by this run
     elapsed: float  # seconds, this run
+    worker_restarts: int = 0  # worker processes replaced (recycled or crashed), this run
 
 
 @dataclass
@@ -212,6 +216,14 @@ class LocalBackend:
             self._workers.append(_Worker(self._ctx, self._args, self._env))
         return [w for w in self._workers if not w.retiring]
 
+    def resize(self, workers: int) -> None:
+        """Follow a new budget: extra workers finish the samples they hold, then exit."""
+        self.n_workers = max(1, workers)
+        active = sorted(self._active(), key=lambda w: len(w.outstanding))
+        for w in active[: max(0, len(active) - self.n_workers)]:
+            w.send(None)
+            w.retiring = True
+
     def free_slots(self) -> int:
         return max(0, sum(PREFETCH - len(w.outstanding) for w in self._active()) - len(self._retry))
 
@@ -353,7 +365,8 @@ def _existing(out: Path, want: Manifest) -> Manifest | None:
     return have
 
 
-def _validate(n: int, shard_size: int, workers: int) -> None:
+def check_job_args(n: int, shard_size: int, workers: int) -> None:
+    """ValueError naming the argument, before anything is written."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"n must be a positive number of samples, not {n!r}")
     if isinstance(shard_size, bool) or not isinstance(shard_size, int) or shard_size < 1:
@@ -362,29 +375,64 @@ def _validate(n: int, shard_size: int, workers: int) -> None:
         raise ValueError(f"workers must be at least 1, not {workers!r}")
 
 
-def run_job(
-    out_dir: str | Path,
-    n: int,
-    config: GeneratorConfig,
-    seed: int = 0,
-    shard_size: int = 100,
-    workers: int | None = None,
-    *,
-    progress: Callable[[Progress], None] | None = None,
-    should_stop: Callable[[], bool] | None = None,
-    sample_fn: str | SampleFn = DEFAULT_SAMPLE_FN,
-    recycle_after: int = DEFAULT_RECYCLE_AFTER,
-    zstd_level: int = DEFAULT_ZSTD_LEVEL,
-    log: Callable[[str], None] | None = None,
-) -> JobResult:
-    """Generate samples 0..n-1 of (config, seed) into shards in `out_dir`, resuming whatever an
-    earlier run of the same job finished. Returns when done or when `should_stop()` is true
-    (state 'cancelled'; finished shards stay valid). `sample_fn` is a picklable callable or
-    'module:function' with `generate_sample`'s signature."""
-    workers = default_workers() if workers is None else workers
-    _validate(n, shard_size, workers)
+def worker_budget(workers: Workers | None) -> Callable[[], int]:
+    """A fixed count (None = one per core) or a live budget, as a function read while running."""
+    if callable(workers):
+        return workers
+    fixed = default_workers() if workers is None else workers
+    return lambda: fixed
+
+
+@dataclass
+class JobDir:
+    """A job directory held under its lock: the manifest so far and the shards still to write.
+
+    `record` is the one place a finished shard enters the manifest, whichever backend wrote it.
+    """
+
+    out: Path
+    manifest: Manifest
+    todo: list[tuple[str, int, int]]  # (name, first, last) of the shards still to write
+    shards_total: int
+    kept: int  # samples in shards kept from an earlier run
+    started: float = field(default_factory=time.monotonic)
+
+    @property
+    def metadata(self) -> dict[str, str]:
+        return shard_metadata(self.manifest.config, self.manifest.seed)
+
+    def record(self, name: str, info: ShardInfo) -> None:
+        """List a shard that is complete on disk (fsynced and renamed) and save the manifest."""
+        self.manifest.shards.append(
+            ShardEntry(name, (info.first, info.last), info.count, info.bytes, info.sha256)
+        )
+        self.manifest.shards.sort(key=lambda e: e.scenes)  # Ray tasks finish in any order
+        self.manifest.save(self.out)
+
+    def clean(self) -> None:
+        """Delete temporary files a killed writer left; only safe while no writer runs."""
+        for stale in [*self.out.glob(".shard-*.tmp"), *self.out.glob(".manifest.json.*.tmp")]:
+            stale.unlink(missing_ok=True)
+
+    def progress(self, generated: int, worker_restarts: int = 0) -> Progress:
+        return Progress(
+            self.kept + generated,
+            self.manifest.n,
+            len(self.manifest.shards),
+            self.shards_total,
+            generated,
+            time.monotonic() - self.started,
+            worker_restarts,
+        )
+
+
+@contextlib.contextmanager
+def open_job_dir(
+    out_dir: str | Path, want: Manifest, log: Callable[[str], None] | None = None
+) -> Iterator[JobDir]:
+    """Lock `out_dir` for job `want`, drop leftovers of a killed run and keep its finished
+    shards. Refuses (JobMismatchError) a directory holding another job before touching it."""
     out = Path(out_dir)
-    want = new_manifest(n, config, seed, shard_size)
     check_out_dir(out)
     _existing(out, want)  # refuse before touching anything
     try:
@@ -397,79 +445,84 @@ def run_job(
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise JobError(f"{out} is being written by another process") from None
-        return _run_locked(
-            out,
-            want,
-            workers,
-            progress,
-            should_stop,
-            sample_fn,
-            recycle_after,
-            zstd_level,
-            log or (lambda _m: None),
-        )
+        manifest = _existing(out, want) or want
+        job = JobDir(out, manifest, [], len(plan_shards(want.n, want.shard_size)), 0)
+        job.clean()
+        kept = []
+        for e in manifest.shards:
+            p = out / e.name
+            if p.exists() and p.stat().st_size == e.bytes:
+                kept.append(e)
+            elif log:
+                log(f"{p} is missing or has the wrong size; generating it again")
+        manifest.shards = kept
+        manifest.save(out)
+        done = {e.name for e in kept}
+        job.todo = [s for s in plan_shards(want.n, want.shard_size) if s[0] not in done]
+        job.kept = manifest.done
+        yield job
     finally:
         lock.close()
 
 
-def _run_locked(
-    out: Path,
-    want: Manifest,
-    workers: int,
+def run_job(
+    out_dir: str | Path,
+    n: int,
+    config: GeneratorConfig,
+    seed: int = 0,
+    shard_size: int = 100,
+    workers: Workers | None = None,
+    *,
+    progress: Callable[[Progress], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    sample_fn: str | SampleFn = DEFAULT_SAMPLE_FN,
+    recycle_after: int = DEFAULT_RECYCLE_AFTER,
+    zstd_level: int = DEFAULT_ZSTD_LEVEL,
+    log: Callable[[str], None] | None = None,
+) -> JobResult:
+    """Generate samples 0..n-1 of (config, seed) into shards in `out_dir`, resuming whatever an
+    earlier run of the same job finished. Returns when done or when `should_stop()` is true
+    (state 'cancelled'; finished shards stay valid). `sample_fn` is a picklable callable or
+    'module:function' with `generate_sample`'s signature. `workers` may be a function: the
+    service passes each job's fair share, and the pool grows or shrinks to follow it."""
+    budget = worker_budget(workers)
+    check_job_args(n, shard_size, budget())
+    want = new_manifest(n, config, seed, shard_size)
+    with open_job_dir(out_dir, want, log) as job:
+        return _run_local(job, budget, progress, should_stop, sample_fn, recycle_after, zstd_level)
+
+
+def _run_local(
+    job: JobDir,
+    budget: Callable[[], int],
     progress: Callable[[Progress], None] | None,
     should_stop: Callable[[], bool] | None,
     sample_fn: str | SampleFn,
     recycle_after: int,
     zstd_level: int,
-    log: Callable[[str], None],
 ) -> JobResult:
-    t0 = time.monotonic()
-    for stale in [*out.glob(".shard-*.tmp"), *out.glob(".manifest.json.*.tmp")]:
-        stale.unlink(missing_ok=True)  # left by a killed run; we hold the lock
-    manifest = _existing(out, want) or want
-    kept = []
-    for e in manifest.shards:
-        p = out / e.name
-        if p.exists() and p.stat().st_size == e.bytes:
-            kept.append(e)
-        else:
-            log(f"{p} is missing or has the wrong size; generating it again")
-    manifest.shards = kept
-    manifest.save(out)
-    config = GeneratorConfig.from_dict(want.config)
-    done_names = {e.name for e in kept}
-    todo = [s for s in plan_shards(want.n, want.shard_size) if s[0] not in done_names]
-    shards_total = len(plan_shards(want.n, want.shard_size))
-    scenes = deque(k for _, first, last in todo for k in range(first, last + 1))
+    out, manifest = job.out, job.manifest
+    scenes = deque(k for _, first, last in job.todo for k in range(first, last + 1))
     generated = 0
-
-    kept_count = manifest.done
+    backend: LocalBackend | None = None
 
     def report() -> None:
         if progress:
-            progress(
-                Progress(
-                    kept_count + generated,
-                    want.n,
-                    len(manifest.shards),
-                    shards_total,
-                    generated,
-                    time.monotonic() - t0,
-                )
-            )
+            progress(job.progress(generated, backend.restarts if backend else 0))
 
-    if not todo:
+    if not job.todo:
         report()
-        return JobResult("succeeded", manifest, out, 0, time.monotonic() - t0)
+        return JobResult("succeeded", manifest, out, 0, time.monotonic() - job.started)
 
-    metadata = shard_metadata(want.config, want.seed)
+    config = GeneratorConfig.from_dict(manifest.config)
+    metadata = job.metadata
+    workers = budget()
     backend = LocalBackend(
-        min(workers, len(scenes)), sample_fn, config, want.seed, zstd_level, recycle_after
+        min(workers, len(scenes)), sample_fn, config, manifest.seed, zstd_level, recycle_after
     )
     buffer: dict[int, EncodedSample] = {}
-    ahead = max(4, workers * (PREFETCH + 2))  # bound on samples held in memory
     writer: ShardWriter | None = None
-    shard_iter = iter(todo)
+    shard_iter = iter(job.todo)
     shard = next(shard_iter)
     next_k = shard[1]
     state = "succeeded"
@@ -479,6 +532,10 @@ def _run_locked(
             if should_stop and should_stop():
                 state = "cancelled"
                 break
+            if budget() != workers:
+                workers = budget()
+                backend.resize(max(1, min(workers, len(scenes) + backend.outstanding)))
+            ahead = max(4, backend.n_workers * (PREFETCH + 2))  # bound on samples in memory
             while scenes and backend.free_slots() and len(buffer) + backend.outstanding < ahead:
                 backend.submit(scenes.popleft())
             for k, enc in backend.poll(0.2):
@@ -490,14 +547,8 @@ def _run_locked(
                     writer = ShardWriter(out / shard[0], metadata)
                 writer.add(buffer.pop(next_k))
                 if next_k == shard[2]:
-                    info = writer.close()
+                    job.record(shard[0], writer.close())
                     writer = None
-                    manifest.shards.append(
-                        ShardEntry(
-                            shard[0], (info.first, info.last), info.count, info.bytes, info.sha256
-                        )
-                    )
-                    manifest.save(out)
                     report()
                     shard = next(shard_iter, None)
                     if shard is not None:
@@ -508,4 +559,4 @@ def _run_locked(
         backend.close()
         if writer is not None:
             writer.abort()
-    return JobResult(state, manifest, out, generated, time.monotonic() - t0)
+    return JobResult(state, manifest, out, generated, time.monotonic() - job.started)

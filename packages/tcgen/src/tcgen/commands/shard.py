@@ -35,9 +35,14 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--out", required=True, type=Path, help="job directory")
     p.add_argument("--shard-size", default="100", help="samples per shard (default 100)")
     p.add_argument("--seed", default="0", help="job seed (default 0)")
-    p.add_argument("--workers", default="auto", help="worker processes, or 'auto' = cores")
+    p.add_argument(
+        "--workers",
+        default="auto",
+        help="worker processes, or 'auto' = cores (Ray: shard tasks at once; auto = its CPUs)",
+    )
     add_generator_options(p)
-    p.add_argument("--backend", default="local", help="local (ray is not available yet)")
+    p.add_argument("--backend", default="local", help="local (default) or ray")
+    p.add_argument("--ray-address", default=None, help="Ray cluster to join (default: start one)")
     p.add_argument("--recycle-after", default="500", help="samples per worker before a fresh one")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--sample-fn", default=None, help=argparse.SUPPRESS)  # tests: module:function
@@ -49,7 +54,8 @@ class UsageError(Exception):
         super().__init__(f"{flag}: {message}")
 
 
-def _positive(flag: str, value: str) -> int:
+def positive(flag: str, value: str) -> int:
+    """`value` as a whole number >= 1, or UsageError naming the flag."""
     try:
         v = int(value)
     except ValueError:
@@ -63,17 +69,25 @@ def parse_args(args: argparse.Namespace) -> dict[str, Any]:
     """The job's arguments, or UsageError naming the flag."""
     from ..jobs import default_workers
 
-    n = _positive("--n", args.n)
-    shard_size = _positive("--shard-size", args.shard_size)
+    n = positive("--n", args.n)
+    shard_size = positive("--shard-size", args.shard_size)
     try:
         seed = int(args.seed)
     except ValueError:
         raise UsageError("--seed", f"{args.seed!r} is not a whole number") from None
     if not 0 <= seed < 2**63:
         raise UsageError("--seed", "must be between 0 and 2**63 - 1")
-    workers = default_workers() if args.workers == "auto" else _positive("--workers", args.workers)
-    if args.backend != "local":
-        raise UsageError("--backend", f"{args.backend!r} is not available; use 'local'")
+    if args.backend not in ("local", "ray"):
+        raise UsageError("--backend", f"{args.backend!r} is not local or ray")
+    if args.backend == "ray":
+        from ..jobs_ray import INSTALL_HINT, ray_available
+
+        if not ray_available():
+            raise UsageError("--backend", INSTALL_HINT)
+    elif args.ray_address:
+        raise UsageError("--ray-address", "only with --backend ray")
+    auto = None if args.backend == "ray" else default_workers()  # Ray: the cluster's CPUs
+    workers = auto if args.workers == "auto" else positive("--workers", args.workers)
     if args.meshes is not None and not Path(args.meshes).is_dir():
         raise UsageError("--meshes", f"{args.meshes} is not a directory")
     try:
@@ -88,7 +102,7 @@ def parse_args(args: argparse.Namespace) -> dict[str, Any]:
         "seed": seed,
         "workers": workers,
         "config": config,
-        "recycle_after": _positive("--recycle-after", args.recycle_after),
+        "recycle_after": positive("--recycle-after", args.recycle_after),
     }
 
 
@@ -121,8 +135,16 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix(shards=f"{p.shards_done}/{p.shards_total}", refresh=False)
         bar.update(p.done - bar.n)
 
+    if args.backend == "ray":
+        from functools import partial
+
+        from ..jobs_ray import run_job_ray
+
+        runner: Any = partial(run_job_ray, address=args.ray_address)
+    else:
+        runner = run_job
     try:
-        result = run_job(
+        result = runner(
             args.out,
             job["n"],
             job["config"],
