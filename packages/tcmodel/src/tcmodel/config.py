@@ -68,8 +68,8 @@ class ModelConfig:
     hidden: int = 128  # GGNN hidden size
     ggnn_steps: int = 5  # T in equations (2)-(3)
     aggregate: str = "sum"  # "sum" as equation (2), or "mean" over the other nodes
-    box_jitter: float = 0.1
-    hard_negatives: int = 2  # false detections added to each training sample's candidates  # std of GT box jitter during training, as a fraction of the box size
+    box_jitter: float = 0.1  # std of GT box jitter while training, as a fraction of the box size
+    hard_negatives: int = 2  # false detections added to each training sample's candidates
     depth_scale: float = 0.05  # metres of height above the table that map to 1.0 at the input
     extra: dict[str, Any] = field(default_factory=dict)
 

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from tcgen import Sample
+from tcgen.sample import SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
 
 from .model.transform import prepare_depth, scale_boxes, scale_points
@@ -289,9 +290,12 @@ class ShardDataset(IterableDataset):
         self.scenes = [list(r.scene_indices) for r in readers]
         self.metadata = [dict(r.metadata) for r in readers]
         for p, m in zip(self.paths, self.metadata, strict=True):
-            version = m.get("schema_version", 1)
-            if version != 1:
-                raise DataError(f"shard {p} has schema_version {version}; tcmodel reads version 1")
+            version = str(m.get("schema_version", SCHEMA_VERSION))
+            if version != str(SCHEMA_VERSION):
+                raise DataError(
+                    f"shard {p} has schema_version {version}; "
+                    f"tcmodel reads version {SCHEMA_VERSION}"
+                )
         self.input_size = tuple(input_size)
         self.depth_scale = depth_scale
         self.shuffle, self.buffer, self.seed, self.epochs = shuffle, buffer, seed, epochs

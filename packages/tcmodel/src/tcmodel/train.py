@@ -341,6 +341,7 @@ def train(
         "preset": cfg.preset,
         "steps": step,
         "world_size": world,
+        "rank": rank,
         "best_val_ats": best if best >= 0 else None,
         "rank_fingerprints": prints,
     }

@@ -1,0 +1,159 @@
+"""`tcmodel` command line: train, eval, predict (DESIGN.md, "Commands").
+
+Bad input (a missing checkpoint, one of another variant, an empty glob, a shard of another
+schema) exits with status 2 and one line saying what is wrong, not a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .config import PRESETS, VARIANTS, ConfigError
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a model on shards")
+    p.add_argument("--shards", required=True, nargs="+", help="shard files, directories or globs")
+    p.add_argument("--out", required=True, type=Path, help="run directory")
+    p.add_argument("--variant", default="tc-grcnn-sr", choices=list(VARIANTS))
+    p.add_argument("--preset", default="small", choices=list(PRESETS))
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--batch-size", type=int, default=2)
+    p.add_argument("--lr", type=float, default=0.001)
+    p.add_argument("--optimizer", default="sgd", choices=["sgd", "adamw"])
+    p.add_argument("--schedule", default="constant", choices=["constant", "cosine"])
+    p.add_argument("--warmup", type=int, default=0, help="steps of linear lr warm-up")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--augment", action="store_true", help="extra depth noise and zoom")
+    p.add_argument("--val", nargs="+", help="held-out shards: validation ATS, best.pt")
+    p.add_argument("--val-every", type=int, default=500)
+    p.add_argument("--val-samples", type=int, default=100)
+    p.add_argument("--ckpt-every", type=int, default=500)
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .train import TrainArgs, train
+
+    summary = train(
+        TrainArgs(
+            shards=args.shards,
+            out=args.out,
+            variant=args.variant,
+            preset=args.preset,
+            steps=args.steps,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            optimizer=args.optimizer,
+            schedule=args.schedule,
+            warmup=args.warmup,
+            workers=args.workers,
+            seed=args.seed,
+            augment=args.augment,
+            val=args.val,
+            val_every=args.val_every,
+            val_samples=args.val_samples,
+            ckpt_every=args.ckpt_every,
+            log_every=args.log_every,
+            resume=args.resume,
+            device=args.device,
+            progress=not args.no_progress,
+        )
+    )
+    if summary.get("rank") in (None, 0):
+        print(f"wrote {args.out / 'last.pt'} after {summary['steps']} steps")
+    return 0
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="the metrics of DESIGN.md on held-out shards")
+    p.add_argument("--shards", required=True, nargs="+")
+    p.add_argument("--ckpt", required=True, nargs="+", type=Path, help="one or more checkpoints")
+    p.add_argument("--out", required=True, type=Path, help="REPORT.json")
+    p.add_argument("--limit", type=int, help="at most this many samples")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=_eval)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate_checkpoint, markdown_table
+
+    reports = [evaluate_checkpoint(c, args.shards, args.limit, args.device) for c in args.ckpt]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    body = reports[0] if len(reports) == 1 else reports
+    args.out.write_text(json.dumps(body, indent=2) + "\n")
+    table = markdown_table(reports)
+    if len(reports) > 1:
+        args.out.with_suffix(".md").write_text(table)
+    print(table, end="")
+    return 0
+
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("predict", help="one prediction as JSON")
+    p.add_argument("--ckpt", required=True, type=Path)
+    p.add_argument("--shard", required=True, type=Path)
+    p.add_argument("--index", required=True, type=int, help="scene index in the shard")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=_predict)
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from .data import open_reader
+    from .predict import load
+
+    predictor = load(args.ckpt, device=args.device)
+    reader = open_reader(args.shard)
+    try:
+        sample = reader[args.index]
+    except KeyError as e:
+        raise LookupError(str(e).strip("'\"")) from None
+    body = {
+        "shard": str(args.shard),
+        "scene_index": args.index,
+        "variant": predictor.cfg.variant,
+        **predictor.predict_sample(sample).to_dict(),
+    }
+    print(json.dumps(body, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tcmodel", description="TC-GRCNN: train, evaluate and predict tool constructions."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_train(sub)
+    _add_eval(sub)
+    _add_predict(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tcgen.shards import DatasetError
+
+    from .checkpoint import CheckpointError
+    from .data import DataError
+    from .train import TrainError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (CheckpointError, DataError, DatasetError, TrainError, ConfigError, LookupError) as e:
+        print(f"tcmodel {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""The model's contract: every variant builds, runs and trains at the tiny preset; the GGNN
+treats pairs as a set; SR RoIs are squares of the paper's sides scaled to the input."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tcmodel.config import VARIANTS, model_config
+from tcmodel.data import collate, encode
+from tcmodel.model import TCGRCNN
+from tcmodel.model.ggnn import GGNN, NoRelation
+from tcmodel.model.pairs import enumerate_pairs
+
+
+def batch(samples, cfg, n=2):
+    return collate([encode(s, cfg.input_size, cfg.depth_scale) for s in samples[:n]])
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_shapes_and_gradients(variant, samples):
+    cfg = model_config(variant, "tiny")
+    model = TCGRCNN(cfg).train()
+    b = batch(samples, cfg)
+    out = model(b.tool, b.parts, b.targets)
+    assert set(out.losses) == {"rpn_objectness", "rpn_box", "fitness", "attach", "quaternion"}
+    loss = torch.stack(list(out.losses.values())).sum()
+    assert torch.isfinite(loss)
+    loss.backward()
+    no_grad = [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    assert not no_grad, f"parameters without gradient: {no_grad[:5]}"
+    assert isinstance(model.relation, GGNN if variant.startswith("tc-grcnn") else NoRelation)
+
+    model.eval()
+    with torch.no_grad():
+        out = model(b.tool, b.parts)
+    for s in range(len(b)):
+        o = out.sample(s)
+        n = len(o["part_boxes"])
+        assert 2 <= n <= cfg.max_parts
+        assert o["pairs"].shape == (math.comb(n, 2), 2)
+        assert o["attach_uv"].shape == (math.comb(n, 2), 2, 2)
+        assert o["quaternions"].shape == (math.comb(n, 2), 2, 4)
+        assert torch.allclose(o["quaternions"].norm(dim=-1), torch.ones(1), atol=1e-5)
+        assert float(o["scores"].sum()) == pytest.approx(1.0, abs=1e-5)
+        assert o["tool_box"].shape == (1, 4)
+
+
+@pytest.mark.parametrize("aggregate", ["sum", "mean"])
+def test_ggnn_is_permutation_equivariant(aggregate):
+    ggnn = GGNN(in_features=12, hidden=8, steps=5, aggregate=aggregate).eval()
+    _, owner = enumerate_pairs([4, 3])  # 6 + 3 pairs in two samples
+    phi = torch.randn(len(owner), 12)
+    perm = torch.randperm(len(owner))
+    with torch.no_grad():
+        out = ggnn(phi, owner)
+        permuted = ggnn(phi[perm], owner[perm])
+    assert torch.allclose(permuted, out[perm], atol=1e-5)
+
+
+def test_ggnn_pairs_hear_only_their_own_sample():
+    ggnn = GGNN(in_features=6, hidden=8).eval()
+    _, owner = enumerate_pairs([3, 3])
+    phi = torch.randn(len(owner), 6)
+    changed = phi.clone()
+    changed[owner == 1] += 5.0
+    with torch.no_grad():
+        a, b = ggnn(phi, owner), ggnn(changed, owner)
+    assert torch.allclose(a[owner == 0], b[owner == 0])
+    assert not torch.allclose(a[owner == 1], b[owner == 1])
+
+
+def test_square_rois_have_the_papers_sides_scaled():
+    cfg = model_config("tc-grcnn-sr", "small")
+    model = TCGRCNN(cfg)
+    box = torch.tensor([[10.0, 20.0, 30.0, 60.0]])
+    part = model.rois.regions(box, "part")[0]
+    tool = model.rois.regions(box, "tool")[0]
+    scale = cfg.input_size[0] / 640
+    assert float(part[2] - part[0]) == pytest.approx(200 * scale)
+    assert float(part[3] - part[1]) == pytest.approx(200 * scale)
+    assert float(tool[2] - tool[0]) == pytest.approx(300 * scale)
+    assert torch.allclose((part[:2] + part[2:]) / 2, torch.tensor([20.0, 40.0]))
+    orig = TCGRCNN(model_config("tc-grcnn-or", "small")).rois.regions(box, "part")
+    assert torch.equal(orig, box)
+
+
+def test_paper_preset_is_resnet101_with_a_depth_stem():
+    cfg = model_config("tc-grcnn-sr", "paper")
+    assert cfg.input_size == (640, 480)
+    model = TCGRCNN(cfg)
+    assert model.trunk.stem[0].in_channels == 1
+    assert model.trunk.out_channels == 1024 and model.trunk.stride == 16
+    assert len(model.trunk.layer3) == 23  # ResNet-101's layer3
+    assert model.pair_features.layer4.layer4[0].conv1.in_channels == 3 * 1024
+    assert model.rois.part_side == 200 and model.rois.tool_side == 300
+    model.eval()
+    with torch.no_grad():  # a forward at a quarter of the size, to keep the test quick
+        out = model(torch.zeros(1, 1, 240, 320), torch.zeros(1, 1, 240, 320))
+    assert out.scores.numel() >= 1
