@@ -8,7 +8,7 @@ PACKAGES := $(foreach p,tcgen tcmodel tcrobot,$(if $(wildcard packages/$(p)/pypr
 STAMP := $(VENV)/.installed
 # pip takes these two from this machine's disk; any other torch would be a multi-GB download
 TORCH := torch==2.14.1 torchvision==0.29.1
-EXTRAS_tcgen := test
+EXTRAS_tcgen := test,ray
 EXTRAS_tcmodel := test
 EXTRAS_tcrobot := test
 DEMO_OUT ?= out/demo
