@@ -1,0 +1,226 @@
+"""The commands of DESIGN.md: train, eval (the report's keys), predict; bad input exits 2."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import tcmodel
+from tcmodel.checkpoint import CheckpointError
+from tcmodel.cli import main
+
+REPORT_KEYS = {
+    "variant",
+    "samples",
+    "ats",
+    "ats_t",
+    "ape_px",
+    "ape_euclid_px",
+    "rqe",
+    "rot_deg",
+    "fps",
+    "box_ap50",
+}
+
+
+def test_train_writes_the_run(shard_dir, val_dir, tmp_path):
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "train",
+            "--shards",
+            str(shard_dir / "*.mcap"),
+            "--out",
+            str(out),
+            "--preset",
+            "tiny",
+            "--steps",
+            "4",
+            "--val",
+            str(val_dir),
+            "--val-every",
+            "2",
+            "--no-progress",
+            "--variant",
+            "tc-rcnn-or",
+        ]
+    )
+    assert rc == 0
+    for name in ("last.pt", "best.pt", "metrics.csv", "curves.png", "train_summary.json"):
+        assert (out / name).exists(), name
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"step", "loss", "fitness", "val_ats"} <= set(header)
+
+
+def test_eval_writes_the_report(trained_ckpt, val_dir, tmp_path, capsys):
+    out = tmp_path / "report.json"
+    assert (
+        main(["eval", "--shards", str(val_dir), "--ckpt", str(trained_ckpt), "--out", str(out)])
+        == 0
+    )
+    report = json.loads(out.read_text())
+    assert set(report) >= REPORT_KEYS
+    assert report["variant"] == "tc-grcnn-sr" and report["samples"] == 6
+    assert set(report["ats_t"]) == {"0.5", "0.7", "0.9"}
+    assert 0 <= report["ats"] <= 1 and report["fps"] > 0
+    assert "TC-GRCNN(SR)" in capsys.readouterr().out
+
+
+def test_eval_of_several_checkpoints_makes_a_table(trained_ckpt, val_dir, tmp_path):
+    out = tmp_path / "table.json"
+    ckpt = str(trained_ckpt)
+    assert (
+        main(
+            [
+                "eval",
+                "--shards",
+                str(val_dir),
+                "--ckpt",
+                ckpt,
+                ckpt,
+                "--out",
+                str(out),
+                "--limit",
+                "2",
+            ]
+        )
+        == 0
+    )
+    assert len(json.loads(out.read_text())) == 2
+    table = out.with_suffix(".md").read_text()
+    assert table.startswith("| Algorithm | ATS | ATS-T(0.5)") and table.count("TC-GRCNN(SR)") == 2
+
+
+def test_predict_prints_ranked_pairs(trained_ckpt, val_dir, capsys):
+    shard = next(val_dir.glob("*.mcap"))
+    assert (
+        main(["predict", "--ckpt", str(trained_ckpt), "--shard", str(shard), "--index", "2"]) == 0
+    )
+    body = json.loads(capsys.readouterr().out)
+    scores = [p["score"] for p in body["pairs"]]
+    assert scores == sorted(scores, reverse=True)
+    n = len(body["parts"])
+    assert len(body["pairs"]) == n * (n - 1) // 2
+    top = body["pairs"][0]
+    assert len(top["attach_uv"]) == 2 and len(top["quaternions"][0]) == 4
+    assert len(top["attach_xyz"]) == 2
+
+
+def test_python_api(trained_ckpt, samples):
+    model = tcmodel.load(trained_ckpt)
+    s = samples[0]
+    result = model.predict(s.tool_depth, s.parts_depth, s.camera)
+    assert result.to_dict()["tool"]["box"]
+    metres = model.predict(s.tool_depth_m, s.parts_depth_m)  # float metres work as well
+    assert metres.prediction.pairs.shape == result.prediction.pairs.shape
+
+
+def test_missing_checkpoint(tmp_path, val_dir, capsys):
+    rc = main(
+        [
+            "eval",
+            "--shards",
+            str(val_dir),
+            "--ckpt",
+            str(tmp_path / "nope.pt"),
+            "--out",
+            str(tmp_path / "r.json"),
+        ]
+    )
+    assert rc == 2 and "does not exist" in capsys.readouterr().err
+
+
+def test_checkpoint_of_another_variant(trained_ckpt, shard_dir, tmp_path, capsys):
+    with pytest.raises(CheckpointError, match="tc-grcnn-sr checkpoint .* not tc-rcnn-or"):
+        tcmodel.load(trained_ckpt, variant="tc-rcnn-or")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "last.pt").write_bytes(trained_ckpt.read_bytes())
+    rc = main(
+        [
+            "train",
+            "--shards",
+            str(shard_dir),
+            "--out",
+            str(run),
+            "--preset",
+            "tiny",
+            "--variant",
+            "tc-rcnn-or",
+            "--resume",
+            "--steps",
+            "5",
+            "--no-progress",
+        ]
+    )
+    assert rc == 2 and "cannot resume it as tc-rcnn-or" in capsys.readouterr().err
+
+
+def test_not_a_checkpoint(tmp_path, val_dir, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_text("hello")
+    rc = main(
+        [
+            "predict",
+            "--ckpt",
+            str(bad),
+            "--shard",
+            str(next(val_dir.glob("*.mcap"))),
+            "--index",
+            "0",
+        ]
+    )
+    assert rc == 2 and "not a readable tcmodel checkpoint" in capsys.readouterr().err
+
+
+def test_empty_glob(tmp_path, capsys):
+    rc = main(
+        [
+            "train",
+            "--shards",
+            str(tmp_path / "none-*.mcap"),
+            "--out",
+            str(tmp_path / "r"),
+            "--preset",
+            "tiny",
+            "--steps",
+            "1",
+            "--no-progress",
+        ]
+    )
+    assert rc == 2 and "no shards found" in capsys.readouterr().err
+
+
+def test_shard_of_another_schema(trained_ckpt, val_dir, tmp_path, capsys):
+    raw = next(val_dir.glob("*.mcap")).read_bytes()
+    key = b"schema_version\x01\x00\x00\x001"
+    i = raw.index(key) + len(key) - 1
+    bad = tmp_path / "v9.mcap"
+    bad.write_bytes(raw[:i] + b"9" + raw[i + 1 :])
+    rc = main(
+        [
+            "eval",
+            "--shards",
+            str(bad),
+            "--ckpt",
+            str(trained_ckpt),
+            "--out",
+            str(tmp_path / "r.json"),
+        ]
+    )
+    assert rc == 2 and "schema version 9" in capsys.readouterr().err
+
+
+def test_unknown_scene_index(trained_ckpt, val_dir, capsys):
+    rc = main(
+        [
+            "predict",
+            "--ckpt",
+            str(trained_ckpt),
+            "--shard",
+            str(next(val_dir.glob("*.mcap"))),
+            "--index",
+            "99",
+        ]
+    )
+    assert rc == 2 and "no scene 99" in capsys.readouterr().err
