@@ -132,4 +132,15 @@ def parse_config(config: dict[str, Any], meshes_root: Path) -> GeneratorConfig:
         field = f"config.{e.field}"
         raise ApiError(422, f"config.{e}", field) from None
     except (TypeError, ValueError) as e:  # e.g. a string where a number belongs
-        raise ApiError(422, f"config: {e}", "config") from None
+        field = next((k for k in cfg if not _valid_alone(k, cfg[k])), None)
+        name = f"config.{field}" if field else "config"
+        raise ApiError(422, f"{name}: {cfg.get(field, cfg)!r} is not valid ({e})", name) from None
+
+
+def _valid_alone(key: str, value: Any) -> bool:
+    """Whether one key passes on its own: finds the culprit of an error that names none."""
+    try:
+        GeneratorConfig.from_dict({key: value})
+    except (TypeError, ValueError):
+        return False
+    return True

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import fcntl
 from pathlib import Path
+from typing import TextIO
 
 import uvicorn
 
@@ -16,7 +17,7 @@ class DataDirBusy(RuntimeError):
     """Another `tcgen serve` holds this data directory: two would run the same jobs twice."""
 
 
-def lock_data_dir(data_dir: Path) -> object:
+def lock_data_dir(data_dir: Path) -> TextIO:
     """Hold the data directory's lock for the life of the returned file object."""
     data_dir.mkdir(parents=True, exist_ok=True)
     f = open(data_dir / LOCK_NAME, "a")  # noqa: SIM115 (held while the server runs)
@@ -41,4 +42,4 @@ def serve(settings: Settings, host: str, port: int, log_level: str = "info") -> 
         )
         uvicorn.Server(config).run()
     finally:
-        lock.close()  # type: ignore[attr-defined]
+        lock.close()
