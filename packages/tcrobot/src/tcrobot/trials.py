@@ -1,0 +1,226 @@
+"""`tcrobot sim`'s engine: plans executed over many shard samples in parallel, and the report.
+
+Each worker process rebuilds a sample's scenes with tcgen from the shard's config, seed and
+scene index, checks that the rebuild's labels are the shard's (else the shard came from
+another generator and the geometry would not be the one seen), then plans and executes once
+per source (the oracle, or a checkpoint). tcgen keeps an OpenGL context and a pybullet client
+per process, and torch does not survive a fork well, so workers are spawned, not forked.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from tcgen import GeneratorConfig, Sample
+from tcgen.generate import generate_scene
+from tcgen.shards import ShardReader, resolve_shards
+
+from .grasp import Gripper
+from .perception import PerceptionError
+from .plan import SNAP_TOLERANCE, make_plan
+from .prediction import Predict, PredictionError, load_model, oracle
+from .sim import SUCCESS_IOU, execute
+
+ORACLE = "oracle"
+PART_COUNTS = ("3", "4", "5", "6")
+
+
+class _Worker:
+    """Per-process state: open shards, their configs, loaded models."""
+
+    def __init__(
+        self, sources: Sequence[str], gripper: Gripper, snap_tolerance: float, strict: bool
+    ) -> None:
+        self.sources = list(sources)
+        self.gripper = gripper
+        self.snap_tolerance = snap_tolerance
+        self.strict = strict
+        self.readers: dict[str, ShardReader] = {}
+        self.models: dict[str, Predict] = {}
+
+    def reader(self, shard: str) -> ShardReader:
+        if shard not in self.readers:
+            self.readers[shard] = ShardReader(shard)
+        return self.readers[shard]
+
+    def predictor(self, source: str) -> Callable[[Sample], Any]:
+        if source == ORACLE:
+            return oracle
+        if source not in self.models:
+            self.models[source] = load_model(source)
+        model = self.models[source]
+        return lambda s: model(s.tool_depth, s.parts_depth, s.camera)
+
+    def run(self, shard: str, scene_index: int) -> list[dict[str, Any]]:
+        reader = self.reader(shard)
+        sample = reader[scene_index]
+        config = GeneratorConfig.from_dict(reader.metadata["config"])
+        scene = generate_scene(config, sample.job_seed, sample.scene_index)
+        base = {
+            "shard": shard,
+            "scene_index": scene_index,
+            "parts": len(sample.parts),
+            "target": sample.target.parts,
+            "target_fitness": sample.target.fitness,
+        }
+        if scene.sample.labels() != sample.labels():
+            error = "tcgen's rebuild differs from the shard's sample (another generator version?)"
+            return [{**base, "source": s, "error": error} for s in self.sources]
+        return [self._trial(base, scene, source) for source in self.sources]
+
+    def _trial(self, base: dict[str, Any], scene, source: str) -> dict[str, Any]:
+        sample = scene.sample
+        row: dict[str, Any] = {**base, "source": source}
+        start = time.perf_counter()
+        try:
+            prediction = self.predictor(source)(sample)
+            predicted = time.perf_counter()
+            plan = make_plan(
+                prediction,
+                sample.parts_depth,
+                sample.camera,
+                gripper=self.gripper,
+                snap_tolerance=self.snap_tolerance,
+            )
+        except (PerceptionError, PredictionError) as e:
+            return {**row, "success": False, "iou": 0.0, "reason": f"no plan: {e}"}
+        planned = time.perf_counter()
+        outcome = execute(scene, plan, self.gripper, self.strict)
+        row.update(
+            pair=list(plan.pair),
+            success=outcome.success,
+            iou=round(outcome.iou, 6),
+            fitness=outcome.fitness,
+            reason=outcome.reason,
+            problems=outcome.problems,
+            predict_ms=round(1000 * (predicted - start), 2),
+            plan_ms=round(1000 * (planned - predicted), 2),
+            sim_ms=round(1000 * (time.perf_counter() - planned), 2),
+        )
+        return row
+
+
+_STATE: _Worker | None = None
+
+
+def _init(sources: Sequence[str], gripper: Gripper, snap_tolerance: float, strict: bool) -> None:
+    global _STATE
+    # one thread each: the workers already fill the cores
+    for var in ("LP_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    _STATE = _Worker(sources, gripper, snap_tolerance, strict)
+
+
+def _run(task: tuple[str, int]) -> list[dict[str, Any]]:
+    assert _STATE is not None
+    return _STATE.run(*task)
+
+
+def tasks_of(shards: str | Sequence[str], limit: int | None = None) -> list[tuple[str, int]]:
+    """(shard path, scene index) of every sample, in shard and scene order."""
+    out = []
+    for path in resolve_shards(shards):
+        with ShardReader(path) as r:
+            out += [(str(path), k) for k in r.scene_indices]
+    return out[:limit] if limit is not None else out
+
+
+def run_trials(
+    tasks: Sequence[tuple[str, int]],
+    sources: Sequence[str],
+    workers: int = 1,
+    gripper: Gripper | None = None,
+    snap_tolerance: float = SNAP_TOLERANCE,
+    strict: bool = False,
+    progress: bool = False,
+) -> list[dict[str, Any]]:
+    """One result row per (sample, source); `workers` > 1 runs spawned processes."""
+    gripper = gripper or Gripper()
+    settings = (list(sources), gripper, snap_tolerance, strict)
+    rows: list[dict[str, Any]] = []
+
+    def report(done: int) -> None:
+        if progress and (done == len(tasks) or done % max(1, len(tasks) // 10) == 0):
+            print(f"tcrobot sim: {done}/{len(tasks)} samples", file=sys.stderr, flush=True)
+
+    if workers <= 1:
+        _init(*settings)
+        for k, task in enumerate(tasks, 1):
+            rows += _run(task)
+            report(k)
+        return rows
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_init, initargs=settings) as pool:
+        for k, result in enumerate(pool.imap(_run, tasks, chunksize=1), 1):
+            rows += result
+            report(k)
+    return rows
+
+
+def _rate(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    trials = len(rows)
+    successes = sum(bool(r.get("success")) for r in rows)
+    return {"trials": trials, "successes": successes, "rate": successes / trials if trials else 0.0}
+
+
+def summarise(rows: list[dict[str, Any]], source: str) -> dict[str, Any]:
+    """DESIGN.md's report for one source: success by part count and in total, plus detail."""
+    mine = [r for r in rows if r["source"] == source and "error" not in r]
+    errors = [r for r in rows if r["source"] == source and "error" in r]
+    by_parts = {n: _rate([r for r in mine if str(r["parts"]) == n]) for n in PART_COUNTS}
+    timed = [r for r in mine if "plan_ms" in r]
+
+    def mean(key: str) -> float | None:
+        return round(sum(r[key] for r in timed) / len(timed), 2) if timed else None
+
+    return {
+        "source": source,
+        "by_parts": by_parts,
+        "total": _rate(mine),
+        # a perfect build of the target scores its labelled fitness: below 0.5 none can pass
+        "buildable_targets": sum(r["target_fitness"] >= SUCCESS_IOU for r in mine),
+        "grasp_or_placement_problems": sum(bool(r.get("problems")) for r in mine),
+        "mean_ms": {"predict": mean("predict_ms"), "plan": mean("plan_ms"), "sim": mean("sim_ms")},
+        "errors": [
+            {"shard": r["shard"], "scene_index": r["scene_index"], "error": r["error"]}
+            for r in errors
+        ],
+        "samples": mine,
+    }
+
+
+def report(rows: list[dict[str, Any]], sources: Sequence[str]) -> dict[str, Any]:
+    """One source: its summary is the report; several: {"runs": [summary, ...]}."""
+    summaries = [summarise(rows, s) for s in sources]
+    return summaries[0] if len(summaries) == 1 else {"runs": summaries}
+
+
+def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """Success by part count and in total, one row per source, as the paper's Table II."""
+    lines = [
+        "| Algorithm | 3 | 4 | 5 | 6 | Total |",
+        "|---|---|---|---|---|---|",
+    ]
+    for s in summaries:
+        cells = [
+            f"{s['by_parts'][n]['successes']}/{s['by_parts'][n]['trials']}" for n in PART_COUNTS
+        ]
+        lines.append(
+            f"| {_label(s['source'])} | {' | '.join(cells)} | {100 * s['total']['rate']:.1f}% |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _label(source: str) -> str:
+    """A checkpoint's row name, its run folder and file: runs/tc-grcnn-sr/best.pt is
+    tc-grcnn-sr/best."""
+    if source == ORACLE:
+        return ORACLE
+    p = Path(source)
+    return f"{p.parent.name}/{p.stem}" if p.parent.name else p.stem

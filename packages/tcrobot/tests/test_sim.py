@@ -1,0 +1,107 @@
+"""Simulated construction: the oracle builds the tool, and wrong plans do not.
+
+The oracle check is the test that the labels, their frames and the planner agree: the sample's
+own pair, attach points and rotations, through the planner and the simulated gripper, must
+rebuild the reference tool. A perfect build of the target scores exactly its labelled fitness,
+and tcgen's labels put about one target in ten below DESIGN.md's 0.5 (both parts drawn small),
+so the rate is taken over the targets that can pass at all, and the fitness itself is checked
+against the built IoU on every sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tcrobot import Prediction, make_plan, oracle
+from tcrobot.perception import world_from_camera
+from tcrobot.sim import SUCCESS_IOU, built_iou, execute
+
+
+def test_oracle_rebuilds_the_reference_tool(scenes, oracle_outcomes):
+    buildable = [
+        (scene, out)
+        for scene, out in zip(scenes, oracle_outcomes, strict=True)
+        if scene.sample.target.fitness >= SUCCESS_IOU
+    ]
+    assert len(buildable) >= 40
+    assert {len(scene.sample.parts) for scene, _ in buildable} == {3, 4, 5, 6}
+    failures = [
+        (scene.sample.scene_index, out.reason) for scene, out in buildable if not out.success
+    ]
+    assert len(failures) <= 0.05 * len(buildable), failures
+
+
+def test_oracle_build_scores_the_labelled_fitness(scenes, oracle_outcomes):
+    """Where the plan ran, the built tool's IoU is the pair's fitness: labels and sim agree."""
+    ran = [out for out in oracle_outcomes if out.iou > 0]
+    assert len(ran) >= 0.95 * len(scenes)
+    close = [abs(out.iou - out.fitness) <= 0.05 for out in ran]
+    assert sum(close) >= 0.95 * len(ran)
+
+
+def test_labelled_placement_gives_exactly_the_fitness(scenes):
+    """Parts moved by their labels alone (no perception): IoU equals fitness to 1e-9."""
+    for scene in scenes[:8]:
+        s = scene.sample
+        target = s.target
+        R_wc = world_from_camera(s.camera)
+        meet = np.array([0.3, -0.3, 0.05])
+        finals = []
+        for k, q, a in zip(target.parts, target.quaternions, target.attach_xyz, strict=True):
+            R = R_wc[:3, :3] @ Rotation.from_quat(q).as_matrix() @ R_wc[:3, :3].T
+            motion = np.eye(4)
+            motion[:3, :3] = R
+            motion[:3, 3] = meet - R @ (R_wc[:3, :3] @ a + R_wc[:3, 3])
+            finals.append(motion @ scene.parts_world[k])
+        iou = built_iou(scene, tuple(target.parts), finals, meet)
+        assert abs(iou - target.fitness) < 1e-9
+
+
+def test_a_wrong_pair_fails(scenes):
+    """Two parts that are no construction, given the target's rotations, build no tool."""
+    tried = 0
+    for scene in scenes:
+        s = scene.sample
+        others = [k for k in range(len(s.parts)) if k not in s.target.parts]
+        if len(others) < 2 or s.pair(*others[:2]).fitness > 0:
+            continue
+        right = oracle(s)
+        centres = right.boxes[others[:2]].reshape(2, 2, 2).mean(axis=1)
+        wrong = Prediction(right.boxes, tuple(others[:2]), 0.9, centres, right.quaternions)
+        outcome = execute(scene, make_plan(wrong, s.parts_depth, s.camera))
+        assert not outcome.success and outcome.iou < SUCCESS_IOU
+        tried += 1
+    assert tried >= 10
+
+
+def test_the_right_pair_turned_a_quarter_fails(scenes, oracle_outcomes):
+    """The target pair with both rotations turned 90 degrees about the vertical: snapping
+    keeps parallel and perpendicular, so it cannot undo that, and the tool comes out wrong."""
+    tried = 0
+    for scene, out in zip(scenes, oracle_outcomes, strict=True):
+        if not out.success or tried == 12:
+            continue
+        s = scene.sample
+        right = oracle(s)
+        up = world_from_camera(s.camera)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        turned_q = (
+            Rotation.from_rotvec(up * np.pi / 2) * Rotation.from_quat(right.quaternions)
+        ).as_quat()
+        turned = Prediction(
+            right.boxes, right.pair, right.score, right.attach_uv, turned_q, right.attach_xyz
+        )
+        outcome = execute(scene, make_plan(turned, s.parts_depth, s.camera))
+        assert not outcome.success and outcome.iou < SUCCESS_IOU
+        tried += 1
+    assert tried == 12
+
+
+def test_strict_mode_fails_on_a_grasp_that_lands_on_the_part(scenes):
+    """A grasp opened narrower than the part: the pads land on it; strict mode fails it."""
+    scene = scenes[0]
+    s = scene.sample
+    plan = make_plan(oracle(s), s.parts_depth, s.camera)
+    plan.parts[0].grasp.width = 0.3 * plan.parts[0].grasp.part_width
+    assert execute(scene, plan).problems
+    strict = execute(scene, plan, strict=True)
+    assert not strict.success and "finger pad" in strict.reason
