@@ -449,15 +449,15 @@ def open_job_dir(
         job = JobDir(out, manifest, [], len(plan_shards(want.n, want.shard_size)), 0)
         job.clean()
         kept = []
-        for e in manifest.shards:
-            p = out / e.name
-            if p.exists() and p.stat().st_size == e.bytes:
-                kept.append(e)
+        for entry in manifest.shards:
+            p = out / entry.name
+            if p.exists() and p.stat().st_size == entry.bytes:
+                kept.append(entry)
             elif log:
                 log(f"{p} is missing or has the wrong size; generating it again")
         manifest.shards = kept
         manifest.save(out)
-        done = {e.name for e in kept}
+        done = {entry.name for entry in kept}
         job.todo = [s for s in plan_shards(want.n, want.shard_size) if s[0] not in done]
         job.kept = manifest.done
         yield job
@@ -522,9 +522,9 @@ def _run_local(
     )
     buffer: dict[int, EncodedSample] = {}
     writer: ShardWriter | None = None
-    shard_iter = iter(job.todo)
-    shard = next(shard_iter)
-    next_k = shard[1]
+    shard: tuple[str, int, int] | None = job.todo[0]
+    shard_iter = iter(job.todo[1:])
+    next_k = job.todo[0][1]
     state = "succeeded"
     report()
     try:

@@ -118,7 +118,7 @@ def create_app(settings: Settings) -> FastAPI:
     @app.get("/v1/jobs", response_model=list[JobStatus], tags=["jobs"])
     def list_jobs(state: JobState | None = Query(None)) -> list[JobStatus]:  # noqa: B008
         """Every job in creation order, or those in one state."""
-        return [status(j) for j in store.list(state)]
+        return [status(j) for j in store.jobs(state)]
 
     @app.get("/v1/jobs/{job_id}", response_model=JobStatus, tags=["jobs"])
     def get_status(job_id: str) -> JobStatus:

@@ -129,12 +129,12 @@ def parse_config(config: dict[str, Any], meshes_root: Path) -> GeneratorConfig:
     try:
         return GeneratorConfig.from_dict(cfg)
     except ConfigError as e:
-        field = f"config.{e.field}"
-        raise ApiError(422, f"config.{e}", field) from None
+        raise ApiError(422, f"config.{e}", f"config.{e.field}") from None
     except (TypeError, ValueError) as e:  # e.g. a string where a number belongs
-        field = next((k for k in cfg if not _valid_alone(k, cfg[k])), None)
-        name = f"config.{field}" if field else "config"
-        raise ApiError(422, f"{name}: {cfg.get(field, cfg)!r} is not valid ({e})", name) from None
+        key = next((k for k in cfg if not _valid_alone(k, cfg[k])), None)
+        name = f"config.{key}" if key else "config"
+        value = cfg[key] if key else cfg
+        raise ApiError(422, f"{name}: {value!r} is not valid ({e})", name) from None
 
 
 def _valid_alone(key: str, value: Any) -> bool:

@@ -202,7 +202,7 @@ class Scheduler:
             free = self.workers - len(self._running)
             if free <= 0 or self._stopping.is_set():
                 return
-            for job in self.store.list(JobState.QUEUED)[:free]:
+            for job in self.store.jobs(JobState.QUEUED)[:free]:
                 if job.cancel_requested:
                     self.store.move(job.id, JobState.CANCELLED, finished=time.time())
                     continue

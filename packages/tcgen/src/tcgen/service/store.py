@@ -140,7 +140,7 @@ class JobStore:
         row = self._db().execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
         return Job.from_row(row) if row else None
 
-    def list(self, state: JobState | None = None) -> list[Job]:
+    def jobs(self, state: JobState | None = None) -> list[Job]:
         """Jobs in creation order (the queue's order), optionally of one state."""
         if state is None:
             rows = self._db().execute("SELECT * FROM jobs ORDER BY rowid").fetchall()
@@ -193,7 +193,7 @@ class JobStore:
         """After a restart: jobs left running go back to the queue (or to cancelled, if that
         was asked for). Returns the jobs it moved."""
         moved = []
-        for job in self.list(JobState.RUNNING):
+        for job in self.jobs(JobState.RUNNING):
             if job.cancel_requested:
                 got = self.move(job.id, JobState.CANCELLED, finished=time.time())
             else:
