@@ -293,16 +293,25 @@ class LocalBackend:
             self.restarts += 1
 
     def close(self) -> None:
-        """Stop every worker now (a running sample is abandoned)."""
+        """Stop every worker (samples in flight are abandoned). Results still arriving are
+        read and dropped meanwhile: a worker blocked sending a large sample into a full pipe
+        would otherwise never see its stop and be killed only at the 2 s deadline."""
         for w in self._workers:
             with contextlib.suppress(OSError):
                 w.conn.send(None)
         deadline = time.monotonic() + 2
+        alive = list(self._workers)
+        while alive and time.monotonic() < deadline:
+            for w in alive:
+                with contextlib.suppress(EOFError, OSError):
+                    while w.conn.poll():
+                        w.conn.recv()
+            wait([w.proc.sentinel for w in alive] + [w.conn for w in alive], 0.05)
+            alive = [w for w in alive if w.proc.is_alive()]
         for w in self._workers:
-            w.proc.join(timeout=max(0.0, deadline - time.monotonic()))
             if w.proc.is_alive():
                 w.proc.kill()
-                w.proc.join(timeout=5)
+            w.proc.join(timeout=5)
             w.conn.close()
         self._workers.clear()
 
