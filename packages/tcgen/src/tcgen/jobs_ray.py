@@ -88,7 +88,13 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
             ray.init(address=address, configure_logging=False)
     except Exception as e:  # Ray raises ConnectionError, RuntimeError, ValueError, ...
         where = f"the Ray cluster at {address}" if address else "a local Ray instance"
-        raise JobError(f"cannot start or join {where}: {e}") from e
+        hint = ""
+        if address and "RAY_AUTH_MODE" not in os.environ:
+            hint = (
+                " (a cluster with token authentication needs RAY_AUTH_MODE=token and "
+                "RAY_AUTH_TOKEN or RAY_AUTH_TOKEN_PATH here too)"
+            )
+        raise JobError(f"cannot start or join {where}: {e}{hint}") from e
     return True
 
 
