@@ -131,7 +131,7 @@ def test_missing_checkpoint(tmp_path, val_dir, capsys):
 
 
 def test_checkpoint_of_another_variant(trained_ckpt, shard_dir, tmp_path, capsys):
-    with pytest.raises(CheckpointError, match="tc-grcnn-sr checkpoint .* not tc-rcnn-or"):
+    with pytest.raises(CheckpointError, match=r"tc-grcnn-sr checkpoint .* not tc-rcnn-or"):
         tcmodel.load(trained_ckpt, variant="tc-rcnn-or")
     run = tmp_path / "run"
     run.mkdir()

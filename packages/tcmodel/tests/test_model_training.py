@@ -9,13 +9,14 @@ from pathlib import Path
 import pytest
 from tcmodel.config import model_config
 from tcmodel.data import ShardDataset
-from tcmodel.synthetic import MemoryReader
+from tcmodel.synthetic import MemoryReader, make_sample
 from tcmodel.train import TrainArgs, train
 
 
 @pytest.mark.slow
-def test_tiny_overfits_16_samples(samples, tmp_path):
+def test_tiny_overfits_16_samples(tmp_path):
     """Training ATS (predicted boxes, IoU >= 0.5) reaches 0.9 for tc-grcnn-sr."""
+    samples = [make_sample(1, i, parts=(3, 4)) for i in range(16)]
     cfg = model_config("tc-grcnn-sr", "tiny")
     reader = MemoryReader(samples)
     ds = ShardDataset(
@@ -31,13 +32,13 @@ def test_tiny_overfits_16_samples(samples, tmp_path):
         shards=None,
         out=tmp_path,
         preset="tiny",
-        steps=800,
+        steps=600,
         batch_size=4,
         lr=1e-3,
         optimizer="adamw",
         schedule="cosine",
         warmup=20,
-        val_every=100,
+        val_every=50,
         progress=False,
         log_every=50,
     )

@@ -148,6 +148,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "rpn_pre_nms": (300, 200),
         "rpn_post_nms": (60, 40),
         "rpn_batch_per_image": 256,
+        "rpn_fg_iou": 0.5,  # small boxes on a coarse grid: few anchors reach 0.6
+        "rpn_bg_iou": 0.4,
     },
 }
 

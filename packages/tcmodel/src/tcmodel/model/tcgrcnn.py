@@ -92,10 +92,10 @@ def suppress_contained(boxes: Tensor, threshold: float) -> Tensor:
     rb = torch.minimum(boxes[:, None, 2:], boxes[None, :, 2:])
     inter = (rb - lt).clamp(min=0).prod(-1)
     area = (boxes[:, 2:] - boxes[:, :2]).clamp(min=1e-6).prod(-1)
-    inside = inter / torch.minimum(area[:, None], area[None, :])  # share of the smaller inside
+    inside = (inter / torch.minimum(area[:, None], area[None, :])).cpu().numpy() >= threshold
     keep: list[int] = []
-    for i in range(len(boxes)):
-        if all(float(inside[i, j]) < threshold for j in keep):
+    for i in range(len(boxes)):  # the smaller share inside the other, greedy in score order
+        if not inside[i, keep].any():
             keep.append(i)
     return torch.tensor(keep, dtype=torch.long, device=boxes.device)
 
