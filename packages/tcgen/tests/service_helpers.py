@@ -91,7 +91,7 @@ class Server:
         self,
         data: Path,
         *args: str,
-        workers: int = 2,
+        workers: int | None = 2,  # None: the server's default ('auto')
         env: dict[str, str] | None = None,
         token: str | None = None,
     ) -> None:
@@ -113,9 +113,10 @@ class Server:
         self.port = free_port()
         cmd = [
             sys.executable, "-m", "tcgen.cli", "serve", "--host", HOST, "--port", str(self.port),
-            "--data", str(self.data), "--workers", str(self.workers), "--log-level", "warning",
-            *self.args,
+            "--data", str(self.data), "--log-level", "warning", *self.args,
         ]  # fmt: skip
+        if self.workers is not None:
+            cmd += ["--workers", str(self.workers)]
         path = os.pathsep.join(p for p in (str(TESTS_DIR), os.environ.get("PYTHONPATH")) if p)
         env = {**os.environ, "PYTHONPATH": path, **self.env}
         with open(self.log, "ab") as log:

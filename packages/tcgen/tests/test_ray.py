@@ -40,6 +40,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         mp.setenv("RAY_USAGE_STATS_ENABLED", "0")
         mp.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # bind to 127.0.0.1 only
         ray.init(
+            address="local",
             num_cpus=2,
             include_dashboard=False,
             object_store_memory=128 * 1024**2,
@@ -131,7 +132,8 @@ def test_shard_command_joins_the_cluster(cluster: str, tmp_path: Path) -> None:
 
 
 def test_serve_with_the_ray_backend(cluster: str, tmp_path: Path) -> None:
-    with running(tmp_path / "data", "--backend", "ray", "--ray-address", cluster) as s:
+    args = ("--backend", "ray", "--ray-address", cluster)
+    with running(tmp_path / "data", *args, workers=None) as s:  # workers: the cluster's CPUs
         job_id = s.submit(4, shard_size=2, seed=7)
         final = s.wait_state(job_id, "succeeded", "failed", timeout=180)
         assert final["state"] == "succeeded", (final, s.tail())
@@ -139,4 +141,5 @@ def test_serve_with_the_ray_backend(cluster: str, tmp_path: Path) -> None:
         assert [x["scenes"] for x in listed] == [[0, 1], [2, 3]]
         job_dir = s.data / "jobs" / job_id
         assert scenes(job_dir) == list(range(4)) and inspect(str(job_dir)).ok
-        assert "tcgen_samples_generated_total 4" in s.request("GET", "/metrics").body.decode()
+        metrics = s.request("GET", "/metrics").body.decode()
+        assert "tcgen_samples_generated_total 4" in metrics and "tcgen_workers 2" in metrics

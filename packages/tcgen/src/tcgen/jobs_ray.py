@@ -79,6 +79,7 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> bool:
     try:
         if address is None:
             ray.init(
+                address="local",  # a new instance, whatever ray_current_cluster file is left
                 num_cpus=num_cpus,
                 include_dashboard=False,
                 object_store_memory=256 * 1024**2,  # tasks return a few hundred bytes each

@@ -30,8 +30,8 @@ from ..jobs import (
     JobError,
     JobResult,
     Progress,
-    default_workers,
     run_job,
+    worker_budget,
 )
 from ..sample import SCHEMA_VERSION
 from ..shards import DatasetError, Manifest
@@ -42,22 +42,24 @@ from .store import Job, JobStore
 
 log = logging.getLogger("tcgen.service")
 STOP_TIMEOUT = 30.0  # seconds a stopping server waits for its jobs' workers
+CLUSTER_POLL = 5.0  # seconds between looks at a Ray cluster's CPU count
 
 
 @dataclass
 class Backend:
-    """Where samples are made: `run` has `run_job`'s signature; `workers` is the pool size."""
+    """Where samples are made: `run` has `run_job`'s signature; `size()` is the number of
+    workers to share out (it may change: a Ray cluster grows and shrinks)."""
 
     name: str
     run: Callable[..., JobResult]
-    workers: int
+    size: Callable[[], int]
     close: Callable[[], None] = lambda: None
 
 
 def open_backend(name: str, workers: int | None, ray_address: str | None = None) -> Backend:
     """The local process pool, or a connection to Ray (started locally without an address)."""
     if name == "local":
-        return Backend("local", run_job, workers or default_workers())
+        return Backend("local", run_job, worker_budget(workers))
     if name != "ray":
         raise ValueError(f"unknown backend {name!r}; local or ray")
     from functools import partial
@@ -72,9 +74,22 @@ def open_backend(name: str, workers: int | None, ray_address: str | None = None)
 
             ray.shutdown()
 
-    return Backend(
-        "ray", partial(run_job_ray, address=ray_address), workers or cluster_cpus(), close
-    )
+    # without --workers, follow the cluster as nodes join and leave
+    size = worker_budget(workers) if workers else _cached(cluster_cpus, CLUSTER_POLL)
+    return Backend("ray", partial(run_job_ray, address=ray_address), size, close)
+
+
+def _cached(fn: Callable[[], int], seconds: float) -> Callable[[], int]:
+    """`fn`, asked at most once per `seconds` (the share is read several times a second)."""
+    last = [-seconds, 1]
+
+    def get() -> int:
+        now = time.monotonic()
+        if now - last[0] >= seconds:
+            last[0], last[1] = now, fn()
+        return int(last[1])
+
+    return get
 
 
 @dataclass
@@ -112,7 +127,7 @@ class Scheduler:
 
     @property
     def workers(self) -> int:
-        return self.backend.workers
+        return max(1, self.backend.size())
 
     def job_dir(self, job_id: str) -> Path:
         return self.jobs_dir / job_id
