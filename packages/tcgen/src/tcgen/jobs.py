@@ -293,12 +293,16 @@ class LocalBackend:
             self.restarts += 1
 
     def close(self) -> None:
-        """Stop every worker (samples in flight are abandoned). Results still arriving are
-        read and dropped meanwhile: a worker blocked sending a large sample into a full pipe
-        would otherwise never see its stop and be killed only at the 2 s deadline."""
+        """Stop every worker: idle ones are told to exit, busy ones (a cancel, a failure) are
+        terminated at once, since what they hold is abandoned anyway. Results still arriving
+        are read and dropped meanwhile, so no worker blocks on a full pipe until the 2 s
+        deadline."""
         for w in self._workers:
-            with contextlib.suppress(OSError):
-                w.conn.send(None)
+            if w.outstanding:
+                w.proc.terminate()
+            else:
+                with contextlib.suppress(OSError):
+                    w.conn.send(None)
         deadline = time.monotonic() + 2
         alive = list(self._workers)
         while alive and time.monotonic() < deadline:
