@@ -64,7 +64,9 @@ class BearerAuth:
             got = dict(scope.get("headers") or []).get(b"authorization", b"")
             if not hmac.compare_digest(got, self.expected):
                 detail = "a valid bearer token is required" if got else "no bearer token"
-                body = json.dumps(error_body(detail, "Authorization")).encode()
+                body = json.dumps(
+                    error_body(detail, "Authorization"), separators=(",", ":")
+                ).encode()
                 await send(
                     {
                         "type": "http.response.start",
