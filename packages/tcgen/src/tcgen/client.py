@@ -160,13 +160,7 @@ class Client:
             tmp.unlink(missing_ok=True)
         return path
 
-    def download(
-        self,
-        job_id: str,
-        out_dir: str | Path,
-        *,
-        progress: Callable[[str, int], None] | None = None,
-    ) -> Manifest:
+    def download(self, job_id: str, out_dir: str | Path) -> Manifest:
         """Fetch every listed shard not already in `out_dir` with the right sha256, and write
         the job's manifest there, so `tcgen inspect` and `open_shards` see a job directory.
         Run it again to resume, or to fetch what a still running job has added since."""
@@ -179,8 +173,6 @@ class Client:
             fresh = path.exists() and path.stat().st_size == e["bytes"]
             if not (fresh and sha256_file(path) == e["sha256"]):
                 self.download_shard(job_id, e, out)
-            if progress:
-                progress(e["name"], e["bytes"])
         manifest = Manifest(
             generator=job["generator"],
             schema_version=job["schema_version"],
