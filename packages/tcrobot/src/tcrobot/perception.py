@@ -16,14 +16,20 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from tcgen import Camera
 
-RANSAC_SAMPLES = 3000  # pixels drawn for the plane fit
-RANSAC_TRIES = 64
+RANSAC_SAMPLES = 1500  # pixels drawn for the plane fit
+RANSAC_TRIES = 48
 RANSAC_TOLERANCE = 0.012  # m: covers disparity quantisation steps at 320 px wide and 1.2 m
 MAX_PRIOR_ANGLE = np.deg2rad(30.0)  # the fitted table may differ this much from the pose's
 MIN_TABLE_FRACTION = 0.2  # of valid pixels: less and the plane is not the table's
 MIN_HEIGHT = 0.004  # m: nothing thinner stands out of a depth sensor's noise
-NOISE_QUANTILE = 99.5  # of the table's filtered residuals: the height threshold
+NOISE_QUANTILE = 99.5  # of the table's filtered depths below its plane: the height threshold
 MIN_PART_PIXELS = 6
+CLEAR = 2.0  # a reading this many thresholds up is an object even where its neighbours are not
+NOISE_BLOB_PIXELS = 60  # the table's noise blobs stay below this size (measured: 41 at 640x480)
+NOISE_BLOB_HEIGHT = 1.5  # and their median height below this many thresholds (measured: 1.47)
+MIN_BOX_MATCH = 0.5  # box IoU with which barely raised pieces must fill their box to count
+MIN_BOX_COVER = 0.2  # and below the threshold, the share of the box they must cover (bare
+# table passes this in 1.5% of boxes, a blade one sensor step thick in half of them)
 MIN_PIECE = 0.1  # of the part's main piece: smaller pieces are sensor speckle, not part
 
 
@@ -50,10 +56,16 @@ class View:
         return self.table_points[..., 2]
 
     def _above(self, threshold: float) -> np.ndarray:
-        """Pixels above the table: the speckle-free height says so, and the pixel's own
-        reading agrees (a pixel at an object's edge that reads the table behind it is
-        table, though its neighbours are not)."""
-        return self.valid & (self.smoothed_height > threshold) & (self.height > threshold)
+        """Pixels above the table: their own reading says so, and so does the speckle-free
+        height around them (a pixel at an object's edge that reads the table behind it is
+        table, though its neighbours are not), unless the reading alone is far above noise
+        (a part one or two pixels thin, which the median filter wipes out)."""
+        own = self.height > threshold
+        return (
+            self.valid
+            & own
+            & ((self.smoothed_height > threshold) | (self.height > CLEAR * threshold))
+        )
 
     def objects(self) -> np.ndarray:
         """Pixels of anything standing on the table."""
@@ -62,11 +74,14 @@ class View:
     def part_pixels(self, box: np.ndarray) -> np.ndarray:
         """The pixels of the part in `box`: above the table, the pieces that fill the box.
 
-        A box is drawn around one part, so that part reaches its sides, while a neighbour
-        reaching into the box does not: the piece whose extent best matches the box is the
-        part, and other pieces join it only where they widen that match (the same part cut
-        in two by an occluder). A part too thin for the threshold is looked for again at
-        half of it before giving up.
+        A box is drawn around one part, so that part reaches its sides while a neighbour
+        reaching in does not: the piece whose extent best matches the box is the part, and
+        other pieces join it only where they widen that match (the same part cut in two by an
+        occluder). The table's own noise makes small, barely raised blobs above the threshold
+        (a disparity step over a patch of table), so first only pieces that stand clear of
+        those count; a part no clearer than them (a blade lying flat) is taken only if its
+        pieces fill the box, at the threshold, then at half of it where they must also cover
+        a good share of the box: bare table passes that in one box in seventy.
         """
         h, w = self.depth.shape
         x1, y1 = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
@@ -74,30 +89,34 @@ class View:
         if x2 - x1 < 1 or y2 - y1 < 1:
             raise PerceptionError(f"box {np.round(box, 1).tolist()} lies outside the image")
         crop = (slice(y1, y2), slice(x1, x2))
-        for threshold in (self.threshold, 0.5 * self.threshold):
+        local_box = np.array([box[0] - x1, box[1] - y1, box[2] - x1, box[3] - y1])
+        height = self.height[crop]
+        found = None
+        for level, threshold in enumerate((self.threshold, self.threshold, 0.5 * self.threshold)):
             above = self._above(threshold)[crop]
-            if above.sum() >= MIN_PART_PIXELS:
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(above.astype(np.uint8), 8)
+            areas = stats[:, cv2.CC_STAT_AREA]
+            pieces = [c for c in range(1, n) if areas[c] >= MIN_PART_PIXELS]
+            if level == 0:  # pieces that stand clear of the table's noise
+                pieces = [
+                    c
+                    for c in pieces
+                    if areas[c] >= NOISE_BLOB_PIXELS
+                    or np.median(height[labels == c]) >= NOISE_BLOB_HEIGHT * threshold
+                ]
+            keep, score = _fill_box(pieces, stats, local_box)
+            cover = areas[keep].sum() / above.size if keep else 0.0
+            if keep and (
+                level == 0 or (score >= MIN_BOX_MATCH and (level == 1 or cover >= MIN_BOX_COVER))
+            ):
+                found = keep, labels
                 break
-        else:
+        if found is None:
             raise PerceptionError(
                 f"no part above the table in box {np.round(box, 1).tolist()} "
-                f"(nothing higher than {1000 * threshold:.1f} mm)"
+                f"(nothing clearly higher than {1000 * self.threshold:.1f} mm)"
             )
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(above.astype(np.uint8), 4)
-        local_box = np.array([box[0] - x1, box[1] - y1, box[2] - x1, box[3] - y1])
-        extents = [_extent(stats[c]) for c in range(n)]
-        pieces = sorted(range(1, n), key=lambda c: -stats[c, cv2.CC_STAT_AREA])
-        best = max(pieces, key=lambda c: (round(_box_iou(extents[c], local_box), 6), -c))
-        keep, extent = [best], extents[best]
-        score = _box_iou(extent, local_box)
-        for c in pieces:
-            area = stats[c, cv2.CC_STAT_AREA]
-            if c == best or area < max(MIN_PART_PIXELS, MIN_PIECE * stats[best, cv2.CC_STAT_AREA]):
-                continue
-            merged = _union(extent, extents[c])
-            if _box_iou(merged, local_box) > score + 1e-9:
-                keep.append(c)
-                extent, score = merged, _box_iou(merged, local_box)
+        keep, labels = found
         mask = np.zeros((h, w), dtype=bool)
         mask[crop] = np.isin(labels, keep)
         return mask
@@ -126,6 +145,25 @@ def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(inter / union) if union > 0 else 0.0
 
 
+def _fill_box(pieces: list[int], stats: np.ndarray, box: np.ndarray) -> tuple[list[int], float]:
+    """The pieces that make up the part in `box`, and how well their extent matches it."""
+    if not pieces:
+        return [], 0.0
+    areas = stats[:, cv2.CC_STAT_AREA]
+    extents = {c: _extent(stats[c]) for c in pieces}
+    best = max(pieces, key=lambda c: (round(_box_iou(extents[c], box), 6), areas[c], -c))
+    keep, extent = [best], extents[best]
+    score = _box_iou(extent, box)
+    for c in sorted(pieces, key=lambda c: (-areas[c], c)):
+        if c == best or areas[c] < MIN_PIECE * areas[best]:
+            continue
+        merged = _union(extent, extents[c])
+        if _box_iou(merged, box) > score + 1e-9:
+            keep.append(c)
+            extent, score = merged, _box_iou(merged, box)
+    return keep, score
+
+
 def world_from_camera(camera: Camera) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = Rotation.from_quat(camera.pose_world.orientation).as_matrix()
@@ -135,17 +173,17 @@ def world_from_camera(camera: Camera) -> np.ndarray:
 
 @lru_cache(maxsize=4)
 def _rays(fx: float, fy: float, cx: float, cy: float, w: int, h: int) -> np.ndarray:
-    """(H, W, 2) x/z and y/z of every pixel's ray: the pinhole model without the depth."""
+    """(H, W, 3) float32 rays (x/z, y/z, 1): a pixel's camera point is its ray times its depth."""
     u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return np.stack([(u - cx) / fx, (v - cy) / fy], axis=-1)
+    return np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
 
 
-def camera_points(depth: np.ndarray, camera: Camera) -> np.ndarray:
-    """(H, W, 3) float32 camera-frame points (OpenCV axes) of a z-depth map in metres."""
+def rays(camera: Camera) -> np.ndarray:
+    """The camera's pixel rays, (H, W, 3)."""
     K = camera.intrinsics
-    h, w = depth.shape
-    rays = _rays(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), w, h)
-    return np.concatenate([rays * depth[..., None], depth[..., None]], axis=-1)
+    return _rays(
+        float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), camera.width, camera.height
+    )
 
 
 def _refine(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -156,7 +194,7 @@ def _refine(points: np.ndarray) -> tuple[np.ndarray, float]:
     return n, float(n @ centre)
 
 
-def fit_table(points: np.ndarray, valid: np.ndarray, camera: Camera) -> tuple[np.ndarray, float]:
+def fit_table(depth: np.ndarray, valid: np.ndarray, camera: Camera) -> tuple[np.ndarray, float]:
     """The table plane (unit normal towards the camera, offset) in the camera frame.
 
     RANSAC over a fixed random subset of pixels (seeded: the same depth, the same plane),
@@ -169,7 +207,7 @@ def fit_table(points: np.ndarray, valid: np.ndarray, camera: Camera) -> tuple[np
     rng = np.random.default_rng(0)
     drawn = rng.integers(0, valid.size, size=4 * RANSAC_SAMPLES)
     drawn = drawn[valid.ravel()[drawn]][:RANSAC_SAMPLES]
-    subset = points.reshape(-1, 3)[drawn].astype(np.float64)
+    subset = rays(camera).reshape(-1, 3)[drawn] * depth.ravel()[drawn, None].astype(np.float64)
     prior = world_from_camera(camera)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     a, b, c = (subset[rng.integers(0, len(subset), size=RANSAC_TRIES)] for _ in range(3))
     normals = np.cross(b - a, c - a)
@@ -207,22 +245,39 @@ def _table_frame(n_cam: np.ndarray, d_cam: float, world_cam: np.ndarray) -> np.n
     return T
 
 
-def perceive(depth: np.ndarray, camera: Camera) -> View:
-    """Back-project a depth map (metres) and fit the table under it."""
+def perceive(depth: np.ndarray, camera: Camera, table: View | None = None) -> View:
+    """Back-project a depth map (metres) and fit the table under it.
+
+    `table`, a view of the same camera, lends its fitted table and height threshold: the
+    tool scene and the parts scene lie on one table, so the tool's needs no fit of its own.
+    """
     depth = np.asarray(depth, dtype=np.float32)
+    if depth.shape != (camera.height, camera.width):
+        raise PerceptionError(
+            f"depth is {depth.shape[1]}x{depth.shape[0]} but the camera is "
+            f"{camera.width}x{camera.height}"
+        )
     valid = depth > 0
-    points = camera_points(depth, camera)
-    n, d = fit_table(points, valid, camera)
-    world_cam = world_from_camera(camera)
-    world_table = _table_frame(n, d, world_cam)
-    table_cam = np.linalg.inv(world_table) @ world_cam
-    R, t = table_cam[:3, :3].astype(np.float32), table_cam[:3, 3].astype(np.float32)
-    table_points = points @ R.T + t
+    if table is None:
+        n, d = fit_table(depth, valid, camera)
+        world_table = _table_frame(n, d, world_from_camera(camera))
+        table_cam = np.linalg.inv(world_table) @ world_from_camera(camera)
+    else:
+        world_table, table_cam = table.world_from_table, table.table_from_camera
+    # cv2.transform: one pass in C++, where numpy's matmul on (N, 3) waits for BLAS threads
+    table_points = cv2.transform(rays(camera) * depth[..., None], table_cam[:3].astype(np.float32))
     height = np.where(valid, table_points[..., 2], 0).astype(np.float32)
     smoothed = cv2.medianBlur(height, 3)
     on_table = valid & (np.abs(height) < RANSAC_TOLERANCE)
-    residual = np.abs(smoothed[on_table & (np.abs(smoothed) < RANSAC_TOLERANCE)])
-    threshold = max(MIN_HEIGHT, float(np.percentile(residual, NOISE_QUANTILE)))
+    if table is None:
+        # below the table there is only noise, and it is as deep as it is high above: thin
+        # parts lying on the table would count as noise above it
+        below = -smoothed[on_table & (smoothed < 0) & (smoothed > -RANSAC_TOLERANCE)]
+        threshold = max(
+            MIN_HEIGHT, float(np.percentile(below, NOISE_QUANTILE)) if below.size else 0
+        )
+    else:
+        threshold = table.threshold
     return View(
         camera=camera,
         depth=depth,

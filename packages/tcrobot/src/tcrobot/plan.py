@@ -242,10 +242,14 @@ def _free_space(view: View, exclude: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """
     n = round(2 * TABLE_HALF_SIZE / GRID)
     origin = np.full(2, -TABLE_HALF_SIZE + GRID / 2)
-    on_table = view.valid & (np.abs(view.smoothed_height) <= view.threshold)
-    seen = _raster(view.table_points[on_table][:, :2], origin, (n, n))
+    # every other pixel at 640 wide and more: still denser than the raster
+    step = max(1, view.camera.width // 320)
+    points = view.table_points[::step, ::step]
+    on_table = (view.valid & (np.abs(view.smoothed_height) <= view.threshold))[::step, ::step]
+    seen = _raster(points[on_table][:, :2], origin, (n, n))
     seen = cv2.morphologyEx(seen, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-    objects = _raster(view.table_points[view.objects() & ~exclude][:, :2], origin, (n, n))
+    objects = (view.objects() & ~exclude)[::step, ::step]
+    objects = _raster(points[objects][:, :2], origin, (n, n))
     r = int(np.ceil(BUILD_CLEARANCE / GRID))
     blocked = cv2.dilate(objects, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
     return (seen & (1 - blocked)).astype(np.float32), origin
@@ -355,17 +359,17 @@ def make_plan(
         },
         world_from_table=to_world,
         problems=problems,
-        reference_footprint=_reference_footprint(tool_depth, camera, prediction.tool_box),
+        reference_footprint=_reference_footprint(tool_depth, view, prediction.tool_box),
     )
 
 
 def _reference_footprint(
-    tool_depth: np.ndarray | None, camera: Camera, box: np.ndarray | None
+    tool_depth: np.ndarray | None, parts: View, box: np.ndarray | None
 ) -> np.ndarray | None:
     """The reference tool's outline on the table, from the tool depth; None without one."""
     if tool_depth is None:
         return None
-    view = perceive(_metres(tool_depth), camera)
+    view = perceive(_metres(tool_depth), parts.camera, parts)
     h, w = view.depth.shape
     try:
         mask = view.part_pixels(box if box is not None else np.array([0, 0, w, h], float))

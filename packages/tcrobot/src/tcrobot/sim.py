@@ -4,10 +4,10 @@ The scene is rebuilt from the sample's seed and index with tcgen, so meshes and 
 exact ones the depth was rendered from. The gripper is kinematic: two finger pads go to the
 planned pick pose and carry the part rigidly to the planned place pose. Success is DESIGN.md's:
 the built tool's volumetric IoU with the reference tool (as it lies in the tool scene), moved
-so that their joint points coincide, is at least 0.5, by exact manifold3d booleans. A plan
-whose grasp does not fit the gripper fails. What a real gripper would run into is recorded
-(a pad landing on the part or a neighbour, nothing between the pads, the built tool sinking
-into a part or the table) and fails a trial only in strict mode.
+so that their joint points coincide, is at least 0.5, by exact manifold3d booleans. What a
+real gripper would run into is recorded (a grasp wider than the gripper opens, a pad landing
+on the part or a neighbour, nothing between the pads, the built tool sinking into a part or
+the table) and fails a trial only in strict mode.
 """
 
 from __future__ import annotations
@@ -217,10 +217,10 @@ def execute(
 ) -> Outcome:
     """Pick, turn and place both parts of the plan in pybullet, then score the built tool.
 
-    A plan whose grasp does not fit the gripper fails. Grasp and placement problems (a pad
-    landing on something, nothing between the pads, the built tool sinking into a part or the
-    table) are recorded; they fail the trial only when `strict`, since DESIGN.md's criterion
-    is the built tool's shape alone.
+    What a real gripper would run into (a grasp wider than it opens, a pad landing on
+    something, nothing between the pads, the built tool sinking into a part or the table) is
+    recorded; it fails the trial only when `strict`, since DESIGN.md's criterion is the built
+    tool's shape alone.
     """
     gripper = gripper or Gripper()
     fitness = float(scene.sample.pair(*plan.pair).fitness)
@@ -229,8 +229,10 @@ def execute(
     problems: list[str] = []
     for step in plan.parts:
         if not step.grasp.feasible or step.grasp.width > gripper.opening:
-            reason = f"part {step.index}: too wide for the gripper"
-            return Outcome(False, 0.0, fitness, reason, problems)
+            problems.append(
+                f"part {step.index}: {1000 * step.grasp.width:.0f} mm is wider than the "
+                f"gripper opens ({1000 * gripper.opening:.0f} mm)"
+            )
         body = cell.parts[step.index]
         problem = cell.grasp_problem(body, step.pick, step.grasp.width)
         if problem is not None:
