@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 from tcgen import GeneratorConfig
 from tcgen.generate import Scene, generate_scene
 from tcgen.shards import write_shard
 from tcrobot import make_plan, oracle
 from tcrobot.sim import Outcome, execute
+
+# The model tests load tcmodel in this process after the fixtures have rendered with EGL;
+# importing torch's triton into a process holding a Mesa EGL context crashes it, so torch
+# comes first.
+with contextlib.suppress(ImportError):
+    import torchvision.ops  # noqa: F401
 
 CONFIG = GeneratorConfig(resolution=(320, 240))
 SEED = 11

@@ -42,7 +42,9 @@ class _Worker:
         self.snap_tolerance = snap_tolerance
         self.strict = strict
         self.readers: dict[str, ShardReader] = {}
-        self.models: dict[str, Predict] = {}
+        # before any scene is rendered: importing torch's triton into a process that holds
+        # a Mesa (llvmpipe) EGL context crashes it, the two LLVMs clash
+        self.models: dict[str, Predict] = {s: load_model(s) for s in sources if s != ORACLE}
 
     def reader(self, shard: str) -> ShardReader:
         if shard not in self.readers:
@@ -52,8 +54,6 @@ class _Worker:
     def predictor(self, source: str) -> Callable[[Sample], Any]:
         if source == ORACLE:
             return oracle
-        if source not in self.models:
-            self.models[source] = load_model(source)
         model = self.models[source]
         return lambda s: model(s.tool_depth, s.parts_depth, s.camera)
 

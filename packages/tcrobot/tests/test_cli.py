@@ -1,0 +1,152 @@
+"""`tcrobot plan` and `tcrobot sim` as a user (or a robot program) calls them."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+
+import cv2
+import numpy as np
+import pytest
+from tcgen.geometry import apply
+from tcgen.shards import read_sample
+from tcgen.tools.base import to_arrays
+from tcrobot.cli import main
+
+
+def test_plan_from_a_shard_sample(shard, scenes, tmp_path, capsys):
+    out, picture = tmp_path / "plan.json", tmp_path / "plan.png"
+    argv = ["plan", "--oracle", "--shard", shard, "--index", "1"]
+    rc = main([*argv, "--out", str(out), "--picture", str(picture)])
+    assert rc in (0, 1)
+    plan = json.loads(out.read_text())
+    assert plan["frame"] == "world" and plan["schema_version"] == 1
+    sample = scenes[1].sample
+    assert plan["pair"] == sample.target.parts and plan["feasible"] == (rc == 0)
+    assert len(plan["parts"]) == 2 and plan["reference_footprint"]
+    for part in plan["parts"]:
+        assert set(part) >= {"index", "pick", "place", "grasp", "rotation", "attach_point"}
+        q = part["place"]["orientation"]
+        assert q[3] >= 0 and abs(np.linalg.norm(q) - 1) < 1e-5
+        # the pick is on the part as it lies on the table (world frame, metres)
+        vertices, _ = to_arrays(scenes[1].table.candidates[part["index"]].solid)
+        world = apply(scenes[1].parts_world[part["index"]], vertices)
+        lo, hi = world.min(axis=0) - 0.005, world.max(axis=0) + 0.005
+        assert np.all(lo <= part["pick"]["position"]) and np.all(part["pick"]["position"] <= hi)
+    image = cv2.imread(str(picture))
+    assert image is not None and image.shape[1] > image.shape[0]
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_sim_report_by_part_count(shard, tmp_path):
+    out = tmp_path / "report.json"
+    rc = main(["sim", "--oracle", "--shards", shard, "--out", str(out), "--workers", "2"])
+    assert rc == 0
+    report = json.loads(out.read_text())
+    assert set(report["by_parts"]) == {"3", "4", "5", "6"}
+    assert report["total"]["trials"] == 6
+    assert sum(r["trials"] for r in report["by_parts"].values()) == 6
+    for r in [*report["by_parts"].values(), report["total"]]:
+        assert set(r) >= {"trials", "successes", "rate"}
+    assert report["total"]["successes"] >= 5
+    table = out.with_suffix(".md").read_text()
+    assert table.startswith("| Algorithm | 3 | 4 | 5 | 6 | Total |") and "| oracle |" in table
+
+
+def _write_raw(sample, folder):
+    cv2.imwrite(str(folder / "tool.png"), sample.tool_depth)
+    np.save(folder / "parts.npy", sample.parts_depth.astype(np.float32) / 1000.0)
+    (folder / "camera.json").write_text(json.dumps(asdict(sample.camera)))
+    return [
+        *("--tool-depth", str(folder / "tool.png")),
+        *("--parts-depth", str(folder / "parts.npy")),
+        *("--camera", str(folder / "camera.json")),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--oracle", "--ckpt", "x.pt"], "exactly one of --ckpt FILE or --oracle"),
+        (["--oracle", "RAW"], "--oracle needs a sample's labels"),
+        (["--ckpt", "missing.pt", "RAW"], "missing.pt: no such checkpoint"),
+        (["--oracle", "--shard", "SHARD"], "--shard and --index go together"),
+        (["--oracle", "--shard", "nowhere/*.mcap", "--index", "0"], "no shards match"),
+        (["--oracle", "--shard", "SHARD", "--index", "99"], "no scene 99"),
+    ],
+)
+def test_plan_usage_errors(shard, tmp_path, capsys, args, message):
+    raw = _write_raw(read_sample(shard, 0), tmp_path)
+    argv = ["plan", "--out", str(tmp_path / "p.json")]
+    for a in args:
+        argv += raw if a == "RAW" else [shard if a == "SHARD" else a]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("spoil", "message"),
+    [
+        ("size", "depth is 160x120 but the camera is 320x240"),
+        ("zero", "all zero"),
+        ("camera", "missing the field 'K'"),
+    ],
+)
+def test_plan_bad_raw_inputs(shard, tmp_path, capsys, spoil, message):
+    sample = read_sample(shard, 0)
+    raw = _write_raw(sample, tmp_path)
+    if spoil == "size":
+        cv2.imwrite(str(tmp_path / "tool.png"), sample.tool_depth[::2, ::2].copy())
+    elif spoil == "zero":
+        np.save(tmp_path / "parts.npy", np.zeros((240, 320), np.float32))
+    else:
+        camera = asdict(sample.camera)
+        del camera["K"]
+        (tmp_path / "camera.json").write_text(json.dumps(camera))
+    model = tmp_path / "model.pt"  # never opened: the inputs are checked first
+    model.write_bytes(b"")
+    rc = main(["plan", "--ckpt", str(model), *raw, "--out", str(tmp_path / "p.json")])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """An untrained tiny TC-GRCNN: what it predicts does not matter, only that both paths agree."""
+    torch = pytest.importorskip("torch")
+    try:
+        from tcmodel.checkpoint import save_checkpoint
+        from tcmodel.config import model_config
+        from tcmodel.model import TCGRCNN
+    except ImportError as e:  # tcmodel is written beside this package
+        pytest.skip(f"tcmodel has no checkpoint API yet: {e}")
+    cfg = model_config("tc-grcnn-sr", "tiny")
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, {"model_config": cfg.to_dict(), "model": TCGRCNN(cfg).state_dict()})
+    return str(path)
+
+
+def test_raw_files_and_the_shard_give_the_same_model_plan(shard, tiny_checkpoint, tmp_path, capsys):
+    raw = _write_raw(read_sample(shard, 2), tmp_path)
+    a, b = tmp_path / "from_shard.json", tmp_path / "from_files.json"
+    rc_a = main(
+        ["plan", "--ckpt", tiny_checkpoint, "--shard", shard, "--index", "2", "--out", str(a)]
+    )
+    err_a = capsys.readouterr().err
+    rc_b = main(["plan", "--ckpt", tiny_checkpoint, *raw, "--out", str(b)])
+    err_b = capsys.readouterr().err
+    assert rc_a == rc_b and err_a == err_b
+    if rc_a != 2:
+        assert json.loads(a.read_text()) == json.loads(b.read_text())
+
+
+def test_sim_compares_sources_in_one_table(shard, tiny_checkpoint, tmp_path):
+    out = tmp_path / "report.json"
+    argv = ["sim", "--oracle", "--ckpt", tiny_checkpoint, "--shards", shard, "--out", str(out)]
+    assert main([*argv, "--workers", "1", "--limit", "2"]) == 0
+    runs = json.loads(out.read_text())["runs"]
+    assert [r["source"] for r in runs] == ["oracle", tiny_checkpoint]
+    assert all(r["total"]["trials"] == 2 for r in runs)
+    rows = out.with_suffix(".md").read_text().splitlines()
+    assert len(rows) == 4 and rows[2].startswith("| oracle |") and "/tiny |" in rows[3]
