@@ -26,8 +26,14 @@ def write_synthetic_shards(directory: Path, n: int, per_shard: int, seed: int = 
 
 
 @pytest.fixture(autouse=True)
-def _seed() -> None:
+def _seed_and_one_thread():
+    """One intra-op thread: these models are small, and on a busy 2-core machine OpenMP's
+    spinning threads made a training step ten times slower than one thread."""
     torch.manual_seed(0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="session")

@@ -24,7 +24,15 @@ def test_shapes_and_gradients(variant, samples):
     model = TCGRCNN(cfg).train()
     b = batch(samples, cfg)
     out = model(b.tool, b.parts, b.targets)
-    assert set(out.losses) == {"rpn_objectness", "rpn_box", "fitness", "attach", "quaternion"}
+    assert set(out.losses) == {
+        "rpn_objectness",
+        "rpn_box",
+        "box_class",
+        "box_reg",
+        "fitness",
+        "attach",
+        "quaternion",
+    }
     loss = torch.stack(list(out.losses.values())).sum()
     assert torch.isfinite(loss)
     loss.backward()

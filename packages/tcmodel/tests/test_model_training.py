@@ -16,7 +16,7 @@ from tcmodel.train import TrainArgs, train
 @pytest.mark.slow
 def test_tiny_overfits_16_samples(tmp_path):
     """Training ATS (predicted boxes, IoU >= 0.5) reaches 0.9 for tc-grcnn-sr."""
-    samples = [make_sample(1, i, parts=(3, 4)) for i in range(16)]
+    samples = [make_sample(1, i) for i in range(16)]
     cfg = model_config("tc-grcnn-sr", "tiny")
     reader = MemoryReader(samples)
     ds = ShardDataset(
@@ -32,7 +32,7 @@ def test_tiny_overfits_16_samples(tmp_path):
         shards=None,
         out=tmp_path,
         preset="tiny",
-        steps=600,
+        steps=300,
         batch_size=4,
         lr=1e-3,
         optimizer="adamw",

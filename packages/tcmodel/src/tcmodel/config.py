@@ -59,6 +59,9 @@ class ModelConfig:
     # is not a part (there is no second box stage to learn it)
     rpn_fg_iou: float = 0.6
     rpn_bg_iou: float = 0.5
+    # the box stage after the RPN (Faster R-CNN's RoI head, class-agnostic)
+    box_hidden: int = 256
+    box_batch_per_image: int = 128
     # detections that become candidate parts at evaluation
     det_score: float = 0.5
     det_nms: float = 0.4
@@ -121,6 +124,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "input_size": (640, 480),
         "backbone": "resnet101",
         "hidden": 1024,
+        "box_hidden": 1024,
+        "box_batch_per_image": 256,
         "rpn_pre_nms": (2000, 1000),
         "rpn_post_nms": (300, 100),
     },
@@ -145,6 +150,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "blocks": (1, 1, 1, 1),
         "layer3_stride": 1,
         "hidden": 64,
+        "box_hidden": 128,
+        "box_batch_per_image": 64,
         "rpn_pre_nms": (300, 200),
         "rpn_post_nms": (60, 40),
         "rpn_batch_per_image": 256,

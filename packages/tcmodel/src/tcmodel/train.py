@@ -28,7 +28,7 @@ from .evaluate import evaluate
 from .model import TCGRCNN
 from .predict import Predictor
 
-LOSS_KEYS = ("rpn_objectness", "rpn_box", "fitness", "attach", "quaternion")
+LOSS_KEYS = ("rpn_objectness", "rpn_box", "box_class", "box_reg", "fitness", "attach", "quaternion")
 CSV_FIELDS = ("step", "loss", *LOSS_KEYS, "lr", "samples_per_s", "val_ats")
 
 

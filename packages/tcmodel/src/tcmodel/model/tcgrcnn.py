@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from torchvision.ops import box_iou, nms
 
 from ..config import ModelConfig
+from .boxes import build_box_head
 from .ggnn import build_relation
 from .heads import Heads
 from .pairs import PairFeatures, enumerate_pairs
@@ -171,6 +172,7 @@ class TCGRCNN(nn.Module):
         self.cfg = cfg
         self.trunk = Trunk(cfg)
         self.rpn = build_rpn(cfg, self.trunk.out_channels)
+        self.box_head = build_box_head(cfg, self.trunk.out_channels)
         self.detector = Detector(cfg)
         self.rois = RoIs(cfg, self.trunk.stride)
         self.pair_features = PairFeatures(cfg, self.trunk.out_channels)
@@ -215,17 +217,27 @@ class TCGRCNN(nn.Module):
         size = (int(tool.shape[-1]), int(tool.shape[-2]))
         features = self.trunk(torch.cat([tool, parts]))
 
-        rpn_targets = None
+        box_targets = None
         if targets is not None:
-            rpn_targets = [{"boxes": t["tool_box"]} for t in targets]
-            rpn_targets += [{"boxes": t["part_boxes"]} for t in targets]
-        proposals, objectness, rpn_losses = self.rpn(
-            image_list(torch.cat([tool, parts])), {"0": features}, rpn_targets
+            box_targets = [t["tool_box"] for t in targets] + [t["part_boxes"] for t in targets]
+            box_targets = [
+                {"boxes": b, "labels": b.new_ones(len(b), dtype=torch.int64)} for b in box_targets
+            ]
+        images = image_list(torch.cat([tool, parts]))
+        proposals, objectness, rpn_losses = self.rpn(images, {"0": features}, box_targets)
+        detections, box_losses = self.box_head(
+            {"0": features},
+            proposals,
+            images.image_sizes,
+            box_targets if self.training else None,
         )
+        if box_losses:
+            rpn_losses["box_class"] = box_losses["loss_classifier"]
+            rpn_losses["box_reg"] = box_losses["loss_box_reg"]
 
         if targets is None:
             tool_boxes, tool_scores, part_boxes, part_scores = self.detector(
-                proposals, objectness, size
+                [d["boxes"] for d in detections], [d["scores"] for d in detections], size
             )
         else:
             sigma = self.cfg.box_jitter if self.training else 0.0
