@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -94,6 +95,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def dumps(obj: object) -> str:
+    """Indented JSON with each vector (a list of numbers) on one line: plans are mostly poses."""
+    text = json.dumps(obj, indent=2)
+    return re.sub(
+        r"\[\s+([-+0-9.eE,\s]+?)\s+\]",
+        lambda m: "[" + ", ".join(x.strip() for x in m.group(1).split(",")) + "]",
+        text,
+    )
+
+
 def _fail(command: str, message: object) -> int:
     print(f"tcrobot {command}: {message}", file=sys.stderr)
     return 2
@@ -156,7 +167,7 @@ def run_plan(args: argparse.Namespace) -> int:
     except (InputError, PerceptionError, PredictionError) as e:
         return _fail("plan", e)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(plan.to_dict(), indent=1) + "\n")
+    args.out.write_text(dumps(plan.to_dict()) + "\n")
     print(f"wrote {args.out}")
     if args.picture:
         mm = np.clip(np.rint(parts_depth * 1000.0), 0, 65535).astype(np.uint16)
@@ -204,7 +215,7 @@ def run_sim(args: argparse.Namespace) -> int:
     for run in result_runs:
         run["wall_s"] = round(time.perf_counter() - start, 2)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    args.out.write_text(dumps(result) + "\n")
     table = markdown_table(result_runs)
     args.out.with_suffix(".md").write_text(table)
     print(table, end="")

@@ -24,13 +24,14 @@ RED = (60, 60, 230)
 WHITE = (255, 255, 255)
 YELLOW = (0, 220, 255)
 TOP = 0.08  # m: heights coloured up to this
+MIN_WIDTH = 640  # px: smaller depth images are drawn magnified, so lines and text stay legible
 
 
-def _project(camera: Camera, world: np.ndarray) -> np.ndarray:
-    """Pixels of (N, 3) world points."""
+def _project(camera: Camera, world: np.ndarray, scale: int) -> np.ndarray:
+    """Pixels of (N, 3) world points in the picture, `scale` times the depth image's size."""
     T = np.linalg.inv(world_from_camera(camera))
     cam = world @ T[:3, :3].T + T[:3, 3]
-    return camera.project(cam)
+    return (camera.project(cam) + 0.5) * scale - 0.5
 
 
 def _int(points: np.ndarray) -> np.ndarray:
@@ -38,28 +39,30 @@ def _int(points: np.ndarray) -> np.ndarray:
 
 
 def _scene_panel(plan: Plan, parts_depth_mm: np.ndarray, camera: Camera, boxes: np.ndarray):
+    scale = max(1, MIN_WIDTH // camera.width)
     img = colourise(parts_depth_mm, camera, TOP)
+    img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     chosen = {p.index for p in plan.parts}
     for k, box in enumerate(boxes):
         colour = GREEN if k in chosen else RED
-        x1, y1, x2, y2 = _int(box)
-        cv2.rectangle(img, (int(x1), int(y1)), (int(x2) - 1, int(y2) - 1), colour, 1)
+        x1, y1, x2, y2 = (int(v) for v in _int(np.asarray(box) * scale))
+        cv2.rectangle(img, (x1, y1), (x2 - 1, y2 - 1), colour, 1 + (k in chosen))
     for p in plan.parts:
         corners = table_to_world(plan.world_from_table, p.rectangle.corners())
-        cv2.polylines(img, [_int(_project(camera, corners))], True, YELLOW, 1, cv2.LINE_AA)
+        cv2.polylines(img, [_int(_project(camera, corners, scale))], True, YELLOW, 1, cv2.LINE_AA)
         half = p.grasp.width / 2
         line = np.array([[0.0, -half, 0.0, 1.0], [0.0, half, 0.0, 1.0]]) @ p.pick.T
-        a, b = _int(_project(camera, line[:, :3]))
-        cv2.line(img, tuple(map(int, a)), tuple(map(int, b)), WHITE, 1, cv2.LINE_AA)
-        uv = _int(_project(camera, p.attach[None]))[0]
-        cv2.circle(img, (int(uv[0]), int(uv[1])), 3, RED, -1, cv2.LINE_AA)
-    box = boxes[plan.parts[0].index]
+        a, b = _int(_project(camera, line[:, :3], scale))
+        cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), WHITE, 2, cv2.LINE_AA)
+        uv = _int(_project(camera, p.attach[None], scale))[0]
+        cv2.circle(img, (int(uv[0]), int(uv[1])), 4, RED, -1, cv2.LINE_AA)
+    x1, y1 = (int(v) for v in np.asarray(boxes[plan.parts[0].index][:2]) * scale)
     cv2.putText(
         img,
         f"Score: {plan.score:.2f}",
-        (int(box[0]), max(int(box[1]) - 4, 10)),
+        (x1, max(y1 - 6, 14)),
         cv2.FONT_HERSHEY_SIMPLEX,
-        0.4,
+        0.5,
         GREEN,
         1,
         cv2.LINE_AA,
@@ -78,7 +81,8 @@ def _outline_panel(plan: Plan, size: int) -> np.ndarray:
     for k, (poly, colour, name) in enumerate(shapes):
         centre = np.array([(k + 0.5) * size / len(shapes), size / 2])
         # world x to the right, world y up
-        rel = (poly - poly.mean(axis=0)) * scale * np.array([1.0, -1.0]) + centre
+        middle = (poly.min(axis=0) + poly.max(axis=0)) / 2
+        rel = (poly - middle) * scale * np.array([1.0, -1.0]) + centre
         cv2.polylines(img, [_int(rel)], True, colour, 1, cv2.LINE_AA)
         cv2.putText(
             img,

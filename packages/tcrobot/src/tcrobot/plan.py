@@ -152,14 +152,15 @@ def _to_table(view: View, R_cam: np.ndarray) -> np.ndarray:
 def _attach_from_pixel(view: View, mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """A part's attach point (table frame) from its pixel, as a model predicts it.
 
-    The attach point is the centre of a cut face, inside the part, so the surface the camera
-    sees there is not it. Taken instead: the point on the pixel's ray at half the part's
-    height around that pixel (a face seen edge-on has its centre at half height).
+    The attach point is the centre of a cut face, inside the part's outline, so the surface
+    the camera sees at that pixel is not it (taking it loses most builds). Taken instead: the
+    point on the pixel's ray at half the part's height around that pixel, where the centre of
+    a cut face seen edge-on lies.
     """
     rows, cols = np.nonzero(mask)
     d2 = (cols - uv[0]) ** 2 + (rows - uv[1]) ** 2
     near = d2 <= max(ATTACH_RADIUS_PX**2, d2.min())
-    height = float(np.median(view.height[rows[near], cols[near]]))
+    height = float(np.percentile(view.height[rows[near], cols[near]], 90))
     K = view.camera.intrinsics
     ray_cam = np.array([(uv[0] - K[0, 2]) / K[0, 0], (uv[1] - K[1, 2]) / K[1, 1], 1.0])
     T = view.table_from_camera.astype(np.float64)
@@ -225,12 +226,13 @@ def _raster(xy: np.ndarray, origin: np.ndarray, shape: tuple[int, int]) -> np.nd
 
 
 def outline(xy: np.ndarray) -> np.ndarray:
-    """(N, 2) outline polygon of a set of table points: their raster, closed, traced."""
+    """(N, 2) outline polygon of a set of table points: their raster, closed, traced, and
+    simplified to within a raster cell."""
     lo = xy.min(axis=0) - 3 * GRID
     shape = tuple(int(s) for s in np.ceil((xy.max(axis=0) + 3 * GRID - lo) / GRID)[::-1] + 1)
     img = cv2.morphologyEx(_raster(xy, lo, shape), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     contours, _ = cv2.findContours(img, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    largest = max(contours, key=cv2.contourArea).reshape(-1, 2)
+    largest = cv2.approxPolyDP(max(contours, key=cv2.contourArea), 1.0, True).reshape(-1, 2)
     return largest * GRID + lo
 
 
