@@ -18,12 +18,12 @@ import time
 
 os.environ.setdefault("LP_NUM_THREADS", "1")  # one core, as a sim worker process has
 
-import numpy as np  # noqa: E402
-from tcgen import GeneratorConfig  # noqa: E402
-from tcgen.config import parse_resolution  # noqa: E402
-from tcgen.generate import generate_scene  # noqa: E402
-from tcrobot import make_plan, oracle  # noqa: E402
-from tcrobot.sim import execute  # noqa: E402
+import numpy as np
+from tcgen import GeneratorConfig
+from tcgen.config import parse_resolution
+from tcgen.generate import generate_scene
+from tcrobot import make_plan, oracle
+from tcrobot.sim import execute
 
 
 def _timed(fn, items):
