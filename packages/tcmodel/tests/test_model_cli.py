@@ -224,3 +224,12 @@ def test_unknown_scene_index(trained_ckpt, val_dir, capsys):
         ]
     )
     assert rc == 2 and "no scene 99" in capsys.readouterr().err
+
+
+def test_predict_takes_a_camera_dict(trained_ckpt, samples):
+    from dataclasses import asdict
+
+    s = samples[1]
+    result = tcmodel.load(trained_ckpt).predict(s.tool_depth, s.parts_depth, asdict(s.camera))
+    xyz = result.to_dict()["pairs"][0]["attach_xyz"]
+    assert any(p is not None and p[2] > 0.5 for p in xyz)  # metres in front of the camera

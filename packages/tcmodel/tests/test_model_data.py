@@ -122,3 +122,20 @@ def test_reads_the_repository_sample_shard():
     item = next(iter(ds))
     assert item["tool"].shape == (1, SIZE[1], SIZE[0])
     assert len(ds) == sum(len(ShardReader(p)) for p in ds.paths)
+
+
+def test_augmentation_moves_labels_with_the_image(samples):
+    import numpy as np
+    from tcmodel.data import Augment
+
+    s = samples[3]
+    plain = encode(s, SIZE, 0.05)
+    for seed in range(3):
+        aug = encode(s, SIZE, 0.05, Augment(noise=0.0, zoom=0.15), np.random.default_rng(seed))
+        assert not torch.equal(aug["parts"], plain["parts"])
+        for box in aug["target"]["part_boxes"]:  # each box still frames a raised block
+            x1, y1, x2, y2 = (round(float(v)) for v in box)
+            inside = aug["parts"][0, y1 + 1 : y2 - 1, x1 + 1 : x2 - 1]
+            assert float(inside.mean()) > 0.1, (seed, box)
+    assert Augment.__dataclass_fields__  # off unless asked: ShardDataset's default is None
+    assert ShardDataset.__init__.__kwdefaults__["augment"] is None

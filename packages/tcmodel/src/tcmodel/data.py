@@ -8,7 +8,6 @@ consumer), so resuming is replaying the order and skipping what was already cons
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -371,12 +370,3 @@ class DataState:
     @classmethod
     def from_dict(cls, d: dict[str, Sequence[int]]) -> DataState:
         return cls({int(c): (int(p[0]), int(p[1])) for c, p in d.items()})
-
-    @property
-    def samples_seen(self) -> int:
-        """A rough count for logs (exact within an epoch)."""
-        return sum(p for _, p in self.positions.values())
-
-
-def steps_per_epoch(n_samples: int, batch_size: int, world_size: int) -> int:
-    return max(1, math.ceil(n_samples / (batch_size * world_size)))

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from tcgen import Camera, Sample
+from tcgen import Camera, Pose, Sample
 
 from .checkpoint import build_model, read_checkpoint
 from .config import ModelConfig
@@ -112,11 +112,12 @@ class Predictor:
     def predict(
         self, tool_depth: np.ndarray, parts_depth: np.ndarray, camera: Camera | dict | None = None
     ) -> Result:
-        """Depth maps (H, W), uint16 millimetres or float metres, of the same camera."""
+        """Depth maps (H, W), uint16 millimetres or float metres, of the same camera; with the
+        camera (a `tcgen.Camera` or the `/camera` dict of a sample), attach points also come as
+        camera-frame points."""
         if isinstance(camera, dict):
-            camera = Camera(
-                camera["width"], camera["height"], list(camera["K"]), camera.get("pose_world")
-            )  # type: ignore[arg-type]
+            pose = camera.get("pose_world") or {"position": [0, 0, 0], "orientation": [0, 0, 0, 1]}
+            camera = Camera(camera["width"], camera["height"], list(camera["K"]), Pose(**pose))
         tool_d, parts_d = _metres(tool_depth), _metres(parts_depth)
         tool, scale = prepare_depth(tool_d, self.cfg.input_size, self.cfg.depth_scale)
         parts, _ = prepare_depth(parts_d, self.cfg.input_size, self.cfg.depth_scale)
