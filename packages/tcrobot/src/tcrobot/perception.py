@@ -55,17 +55,15 @@ class View:
     def height(self) -> np.ndarray:
         return self.table_points[..., 2]
 
-    def _above(self, threshold: float) -> np.ndarray:
-        """Pixels above the table: their own reading says so, and so does the speckle-free
-        height around them (a pixel at an object's edge that reads the table behind it is
-        table, though its neighbours are not), unless the reading alone is far above noise
-        (a part one or two pixels thin, which the median filter wipes out)."""
-        own = self.height > threshold
-        return (
-            self.valid
-            & own
-            & ((self.smoothed_height > threshold) | (self.height > CLEAR * threshold))
-        )
+    def _above(self, threshold: float, crop: tuple[slice, slice] = (slice(None), slice(None))):
+        """Pixels above the table (in `crop`): their own reading says so, and so does the
+        speckle-free height around them (a pixel at an object's edge that reads the table
+        behind it is table, though its neighbours are not), unless the reading alone is far
+        above noise (a part one or two pixels thin, which the median filter wipes out)."""
+        height = self.height[crop]
+        smoothed = self.smoothed_height[crop]
+        clear = (smoothed > threshold) | (height > CLEAR * threshold)
+        return self.valid[crop] & (height > threshold) & clear
 
     def objects(self) -> np.ndarray:
         """Pixels of anything standing on the table."""
@@ -93,7 +91,7 @@ class View:
         height = self.height[crop]
         found = None
         for level, threshold in enumerate((self.threshold, self.threshold, 0.5 * self.threshold)):
-            above = self._above(threshold)[crop]
+            above = self._above(threshold, crop)
             n, labels, stats, _ = cv2.connectedComponentsWithStats(above.astype(np.uint8), 8)
             areas = stats[:, cv2.CC_STAT_AREA]
             pieces = [c for c in range(1, n) if areas[c] >= MIN_PART_PIXELS]
@@ -268,8 +266,9 @@ def perceive(depth: np.ndarray, camera: Camera, table: View | None = None) -> Vi
     table_points = cv2.transform(rays(camera) * depth[..., None], table_cam[:3].astype(np.float32))
     height = np.where(valid, table_points[..., 2], 0).astype(np.float32)
     smoothed = cv2.medianBlur(height, 3)
-    on_table = valid & (np.abs(height) < RANSAC_TOLERANCE)
     if table is None:
+        on_table = valid & (np.abs(height) < RANSAC_TOLERANCE)
+        plane_rms = float(np.sqrt(np.mean(height[on_table] ** 2)))
         # below the table there is only noise, and it is as deep as it is high above: thin
         # parts lying on the table would count as noise above it
         below = -smoothed[on_table & (smoothed < 0) & (smoothed > -RANSAC_TOLERANCE)]
@@ -277,7 +276,7 @@ def perceive(depth: np.ndarray, camera: Camera, table: View | None = None) -> Vi
             MIN_HEIGHT, float(np.percentile(below, NOISE_QUANTILE)) if below.size else 0
         )
     else:
-        threshold = table.threshold
+        plane_rms, threshold = table.plane_rms, table.threshold
     return View(
         camera=camera,
         depth=depth,
@@ -287,5 +286,5 @@ def perceive(depth: np.ndarray, camera: Camera, table: View | None = None) -> Vi
         table_from_camera=table_cam,
         threshold=threshold,
         smoothed_height=smoothed,
-        plane_rms=float(np.sqrt(np.mean(height[on_table] ** 2))),
+        plane_rms=plane_rms,
     )
