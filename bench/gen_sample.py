@@ -18,9 +18,9 @@ import time
 
 os.environ.setdefault("LP_NUM_THREADS", "1")  # one core, as a worker process would have
 
-from tcgen import GeneratorConfig  # noqa: E402
-from tcgen.config import parse_resolution  # noqa: E402
-from tcgen.generate import generate_sample, stage_timer  # noqa: E402
+from tcgen import GeneratorConfig
+from tcgen.config import parse_resolution
+from tcgen.generate import generate_sample, stage_timer
 
 
 def main() -> None:
