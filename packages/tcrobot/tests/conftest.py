@@ -24,6 +24,12 @@ N_SHARD = 6
 
 
 @pytest.fixture(scope="session")
+def generator() -> tuple[GeneratorConfig, int]:
+    """The config and job seed the session's samples come from."""
+    return CONFIG, SEED
+
+
+@pytest.fixture(scope="session")
 def scenes() -> list[Scene]:
     return [generate_scene(CONFIG, SEED, i) for i in range(N_SCENES)]
 

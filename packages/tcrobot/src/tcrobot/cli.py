@@ -184,9 +184,15 @@ def run_sim(args: argparse.Namespace) -> int:
     sources = ([ORACLE] if args.oracle else []) + list(args.ckpt)
     if not sources:
         return _fail("sim", "give --oracle and/or one or more --ckpt FILE")
+    from .prediction import PredictionError, load_model
+
     for ckpt in args.ckpt:
         if not Path(ckpt).is_file():
             return _fail("sim", f"{ckpt}: no such checkpoint")
+        try:  # here, not first in a worker, where a bad checkpoint would respawn it forever
+            load_model(ckpt, args.device)
+        except PredictionError as e:
+            return _fail("sim", e)
     try:
         workers = (os.cpu_count() or 1) if args.workers == "auto" else int(args.workers)
     except ValueError:
@@ -209,6 +215,7 @@ def run_sim(args: argparse.Namespace) -> int:
         np.deg2rad(args.snap_tolerance),
         args.strict,
         progress=True,
+        device=args.device,
     )
     result = report(rows, sources)
     result_runs = result.get("runs", [result])

@@ -99,7 +99,10 @@ def load_model(ckpt: str, device: str = "cpu") -> Predict:
     """A function (tool_depth, parts_depth, camera) -> Prediction from a tcmodel checkpoint."""
     import tcmodel.predict  # torch is loaded only here
 
-    predictor = tcmodel.predict.load(ckpt, device=device)
+    try:
+        predictor = tcmodel.predict.load(ckpt, device=device)
+    except (ValueError, OSError, RuntimeError, KeyError) as e:  # tcmodel's CheckpointError too
+        raise PredictionError(f"cannot use checkpoint {ckpt}: {e}") from e
 
     def predict(tool_depth: np.ndarray, parts_depth: np.ndarray, camera: Camera) -> Prediction:
         return from_tcmodel(predictor.predict(tool_depth, parts_depth, camera))

@@ -35,7 +35,12 @@ class _Worker:
     """Per-process state: open shards, their configs, loaded models."""
 
     def __init__(
-        self, sources: Sequence[str], gripper: Gripper, snap_tolerance: float, strict: bool
+        self,
+        sources: Sequence[str],
+        gripper: Gripper,
+        snap_tolerance: float,
+        strict: bool,
+        device: str,
     ) -> None:
         self.sources = list(sources)
         self.gripper = gripper
@@ -44,7 +49,7 @@ class _Worker:
         self.readers: dict[str, ShardReader] = {}
         # before any scene is rendered: importing torch's triton into a process that holds
         # a Mesa (llvmpipe) EGL context crashes it, the two LLVMs clash
-        self.models: dict[str, Predict] = {s: load_model(s) for s in sources if s != ORACLE}
+        self.models: dict[str, Predict] = {s: load_model(s, device) for s in sources if s != ORACLE}
 
     def reader(self, shard: str) -> ShardReader:
         if shard not in self.readers:
@@ -106,19 +111,25 @@ class _Worker:
         return row
 
 
+_SETTINGS: tuple | None = None
 _STATE: _Worker | None = None
 
 
-def _init(sources: Sequence[str], gripper: Gripper, snap_tolerance: float, strict: bool) -> None:
-    global _STATE
+def _init(*settings: Any) -> None:
+    """Pool initializer: only keep the settings. A failure here would not reach the parent
+    (the pool respawns the worker forever), so the worker is built in its first task."""
+    global _SETTINGS, _STATE
     # one thread each: the workers already fill the cores
     for var in ("LP_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    _STATE = _Worker(sources, gripper, snap_tolerance, strict)
+    _SETTINGS, _STATE = settings, None
 
 
 def _run(task: tuple[str, int]) -> list[dict[str, Any]]:
-    assert _STATE is not None
+    global _STATE
+    if _STATE is None:
+        assert _SETTINGS is not None
+        _STATE = _Worker(*_SETTINGS)
     return _STATE.run(*task)
 
 
@@ -139,10 +150,11 @@ def run_trials(
     snap_tolerance: float = SNAP_TOLERANCE,
     strict: bool = False,
     progress: bool = False,
+    device: str = "cpu",
 ) -> list[dict[str, Any]]:
     """One result row per (sample, source); `workers` > 1 runs spawned processes."""
     gripper = gripper or Gripper()
-    settings = (list(sources), gripper, snap_tolerance, strict)
+    settings = (list(sources), gripper, snap_tolerance, strict, device)
     rows: list[dict[str, Any]] = []
 
     def report(done: int) -> None:

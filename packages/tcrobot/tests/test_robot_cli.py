@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 from tcgen.geometry import apply
-from tcgen.shards import read_sample
+from tcgen.shards import read_sample, write_shard
 from tcgen.tools.base import to_arrays
 from tcrobot.cli import main
 
@@ -150,3 +150,25 @@ def test_sim_compares_sources_in_one_table(shard, tiny_checkpoint, tmp_path):
     assert all(r["total"]["trials"] == 2 for r in runs)
     rows = out.with_suffix(".md").read_text().splitlines()
     assert len(rows) == 4 and rows[2].startswith("| oracle |") and "/tiny |" in rows[3]
+
+
+def test_sim_refuses_samples_tcgen_does_not_rebuild(scenes, generator, tmp_path):
+    """A shard whose config is not the one its samples came from: no trial on wrong geometry."""
+    path = tmp_path / "shard-000000.mcap"
+    config, seed = generator
+    write_shard(path, [scenes[0].sample], {**config.to_dict(), "noise": "none"}, seed)
+    out = tmp_path / "report.json"
+    assert (
+        main(["sim", "--oracle", "--shards", str(path), "--out", str(out), "--workers", "1"]) == 0
+    )
+    report = json.loads(out.read_text())
+    assert report["total"]["trials"] == 0
+    assert "rebuild differs" in report["errors"][0]["error"]
+
+
+def test_sim_with_a_checkpoint_that_is_not_one(shard, tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    argv = ["sim", "--ckpt", str(bad), "--shards", shard, "--out", str(tmp_path / "r.json")]
+    assert main(argv) == 2
+    assert "cannot use checkpoint" in capsys.readouterr().err
