@@ -23,7 +23,7 @@ MAX_PRIOR_ANGLE = np.deg2rad(30.0)  # the fitted table may differ this much from
 MIN_TABLE_FRACTION = 0.2  # of valid pixels: less and the plane is not the table's
 MIN_HEIGHT = 0.004  # m: nothing thinner stands out of a depth sensor's noise
 NOISE_QUANTILE = 99.5  # of the table's filtered depths below its plane: the height threshold
-MIN_PART_PIXELS = 6
+MIN_PART_PIXELS = 6  # fewer pixels above the table are speckle, whatever their height
 CLEAR = 2.0  # a reading this many thresholds up is an object even where its neighbours are not
 NOISE_BLOB_PIXELS = 60  # the table's noise blobs stay below this size (measured: 41 at 640x480)
 NOISE_BLOB_HEIGHT = 1.5  # and their median height below this many thresholds (measured: 1.47)
@@ -163,6 +163,7 @@ def _fill_box(pieces: list[int], stats: np.ndarray, box: np.ndarray) -> tuple[li
 
 
 def world_from_camera(camera: Camera) -> np.ndarray:
+    """The camera label's pose as a 4x4 world-from-camera transform."""
     T = np.eye(4)
     T[:3, :3] = Rotation.from_quat(camera.pose_world.orientation).as_matrix()
     T[:3, 3] = camera.pose_world.position

@@ -32,7 +32,7 @@ TABLE_HALF_SIZE = 0.5  # m: the 1 m x 1 m workbench, centred under the world ori
 GRID = 0.005  # m: cells of the free-space map
 BUILD_CLEARANCE = 0.02  # m kept between the built tool and anything else on the table
 LIFT = 0.002  # m: the built tool is placed this far above the table, then let go
-ATTACH_RADIUS_PX = 3
+ATTACH_RADIUS_PX = 3  # pixels around an attach pixel whose heights say how thick the part is
 MAX_POINTS = 400  # per part, for the built tool's shape
 
 
@@ -185,6 +185,7 @@ class _Part:
 def _perceive_part(
     view: View, prediction: Prediction, slot: int, gripper: Gripper
 ) -> tuple[_Part, np.ndarray]:
+    """Pixels, rectangle, grasp, attach point and rotation of the pair's part `slot`."""
     index = prediction.pair[slot]
     box = prediction.boxes[index]
     mask = view.part_pixels(box)
