@@ -31,6 +31,7 @@ def test_exactly_one_target_that_is_the_argmax_with_margin(scenes):
         assert len(targets) == 1
         runner_up = max(p.fitness for p in pairs if not p.target) if len(pairs) > 1 else 0.0
         assert targets[0].fitness - runner_up >= CONFIG.margin
+        assert targets[0].fitness >= CONFIG.min_fitness  # a perfect build passes IoU >= 0.5
         assert targets[0].fitness == max(p.fitness for p in pairs)
 
 

@@ -38,6 +38,9 @@ class GeneratorConfig:
     noise: str = "kinect"
     meshes: str | None = None  # directory of user meshes (OBJ, STL, PLY, GLB)
     margin: float = 0.05  # lead of the target pair's fitness over the runner-up
+    # the target must be buildable: DESIGN's robot success needs IoU >= 0.5, so a target whose
+    # perfect build scores less would be a label no robot could ever satisfy
+    min_fitness: float = 0.5
     renderer: str = "egl"
 
     def __post_init__(self) -> None:
@@ -64,6 +67,8 @@ class GeneratorConfig:
             )
         if not 0.0 <= self.margin < 1.0:
             raise ConfigError("margin", f"{self.margin} is outside [0, 1)")
+        if not 0.0 <= self.min_fitness < 1.0:
+            raise ConfigError("min_fitness", f"{self.min_fitness} is outside [0, 1)")
 
     @property
     def size(self) -> tuple[int, int]:

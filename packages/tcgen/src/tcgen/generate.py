@@ -96,7 +96,15 @@ def generate_scene(
             tool = library.reference(rng)
         with _timed(stages, "cut_label"):
             n_parts = int(rng.integers(config.parts[0], config.parts[1] + 1))
-            table = draw_table(rng, tool, n_parts, config.margin, library.other, library.primitive)
+            table = draw_table(
+                rng,
+                tool,
+                n_parts,
+                config.margin,
+                config.min_fitness,
+                library.other,
+                library.primitive,
+            )
         if table is None:
             continue
         scene = _stage(config, job_seed, scene_index, rng, table, stages)

@@ -43,10 +43,14 @@ def draw_table(
     tool: Tool,
     n_parts: int,
     margin: float,
+    min_fitness: float,
     other_tool: ToolMaker,
     primitive: ToolMaker,
 ) -> Table | None:
-    """Candidates for `tool`, in random order, with fitness and a target; None to redraw."""
+    """Candidates for `tool`, in random order, with fitness and a target; None to redraw.
+
+    None also when the target's fitness is under `min_fitness` (a target nobody can build).
+    """
     cut = _construction_cut(tool, rng)
     if cut is None:
         return None
@@ -58,7 +62,7 @@ def draw_table(
 
     alive = list(range(len(candidates)))
     target = _resolve_target(fitness, alive, margin, rng)
-    if target is None:
+    if target is None or fitness[target] < min_fitness:
         return None
     alive = _trim(alive, target, n_parts, rng)
     while len(alive) < n_parts:

@@ -96,4 +96,8 @@ def check_sample(s: Sample, metadata: dict[str, Any] | None = None) -> list[str]
                 p.append(
                     f"target leads the runner-up by {t.fitness - max(others):.4f} < margin {margin}"
                 )
+        if metadata is not None:
+            floor = float((metadata.get("config") or {}).get("min_fitness", 0.0))
+            if t.fitness < floor - TOL:
+                p.append(f"target fitness {t.fitness:.4f} is under min_fitness {floor}")
     return p
