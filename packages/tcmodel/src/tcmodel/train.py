@@ -67,7 +67,12 @@ class TrainError(ValueError):
 
 
 def setup_distributed() -> tuple[int, int, int]:
-    """(rank, world size, local rank); starts the process group when run under torchrun."""
+    """(rank, world size, local rank); starts the process group when run under torchrun, and
+    joins one already started (Ray Train's TorchTrainer starts it before the training loop)."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        world = torch.distributed.get_world_size()
+        if world > 1:
+            return torch.distributed.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0"))
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not torch.distributed.is_initialized():
         backend = "nccl" if torch.cuda.is_available() else "gloo"
@@ -176,6 +181,7 @@ def train(
 
     `dataset` and `val_samples` replace the shards named in `args` (tests use in-memory data).
     """
+    joined = torch.distributed.is_available() and torch.distributed.is_initialized()
     rank, world, local_rank = setup_distributed()
     device = pick_device(args.device, local_rank)
     out = Path(args.out)
@@ -350,5 +356,6 @@ def train(
         write_curves(out / "metrics.csv", out / "curves.png")
     if world > 1:
         torch.distributed.barrier()
-        torch.distributed.destroy_process_group()
+        if not joined:  # a group someone else started is theirs to end
+            torch.distributed.destroy_process_group()
     return summary
