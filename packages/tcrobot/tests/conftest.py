@@ -8,7 +8,7 @@ import pytest
 from tcgen import GeneratorConfig
 from tcgen.generate import Scene, generate_scene
 from tcgen.shards import write_shard
-from tcrobot import make_plan, oracle
+from tcrobot import PerceptionError, make_plan, oracle
 from tcrobot.sim import Outcome, execute
 
 # The model tests load tcmodel in this process after the fixtures have rendered with EGL;
@@ -36,11 +36,17 @@ def scenes() -> list[Scene]:
 
 @pytest.fixture(scope="session")
 def oracle_outcomes(scenes) -> list[Outcome]:
-    """Every scene's oracle plan, executed."""
+    """Every scene's oracle plan, executed; a plan that cannot be made is a failed trial,
+    as `tcrobot sim` counts it."""
     out = []
     for scene in scenes:
         s = scene.sample
-        out.append(execute(scene, make_plan(oracle(s), s.parts_depth, s.camera)))
+        try:
+            plan = make_plan(oracle(s), s.parts_depth, s.camera)
+        except PerceptionError as e:
+            out.append(Outcome(False, 0.0, s.target.fitness, f"no plan: {e}"))
+            continue
+        out.append(execute(scene, plan))
     return out
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from tcrobot import Prediction, make_plan, oracle
+from tcrobot import PerceptionError, Prediction, make_plan, oracle
 from tcrobot.perception import world_from_camera
 from tcrobot.snapping import MIN_SHARPNESS, snap, snap_error, yaw
 
@@ -69,7 +69,10 @@ def test_planner_undoes_a_few_degrees_on_real_samples(scenes):
     for scene in scenes:
         s = scene.sample
         right = oracle(s)
-        exact = make_plan(right, s.parts_depth, s.camera)
+        try:
+            exact = make_plan(right, s.parts_depth, s.camera)
+        except PerceptionError:  # a part the depth does not show: nothing to snap
+            continue
         if any(p.rectangle.sharpness < MIN_SHARPNESS for p in exact.parts):
             continue
         to_table = exact.world_from_table[:3, :3]
