@@ -291,8 +291,9 @@ def _visible_fractions(view) -> dict[int, float]:
 
 def _box(mask: np.ndarray, mask_id: int) -> list[int]:
     """(x1, y1, x2, y2), inclusive-exclusive, of an instance's visible pixels."""
-    rows = np.flatnonzero((mask == mask_id).any(axis=1))
-    cols = np.flatnonzero((mask == mask_id).any(axis=0))
+    instance = mask == mask_id
+    rows = np.flatnonzero(instance.any(axis=1))
+    cols = np.flatnonzero(instance.any(axis=0))
     return [int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1]
 
 
