@@ -63,6 +63,8 @@ def test_eval_writes_the_report(trained_ckpt, val_dir, tmp_path, capsys):
     assert report["variant"] == "tc-grcnn-sr" and report["samples"] == 6
     assert set(report["ats_t"]) == {"0.5", "0.7", "0.9"}
     assert 0 <= report["ats"] <= 1 and report["fps"] > 0
+    for group in ("by_parts", "by_family"):  # every sample in exactly one group
+        assert sum(g["samples"] for g in report[group].values()) == 6
     assert "TC-GRCNN(SR)" in capsys.readouterr().out
 
 
@@ -113,6 +115,17 @@ def test_python_api(trained_ckpt, samples):
     assert result.to_dict()["tool"]["box"]
     metres = model.predict(s.tool_depth_m, s.parts_depth_m)  # float metres work as well
     assert metres.prediction.pairs.shape == result.prediction.pairs.shape
+
+
+def test_exported_checkpoint_is_smaller_and_predicts_the_same(trained_ckpt, samples, tmp_path):
+    out = tmp_path / "model.pt"
+    assert main(["export", "--ckpt", str(trained_ckpt), "--out", str(out)]) == 0
+    assert out.stat().st_size < trained_ckpt.stat().st_size / 2  # no optimiser, float16
+    s = samples[0]
+    full = tcmodel.load(trained_ckpt).predict(s.tool_depth, s.parts_depth, s.camera).prediction
+    half = tcmodel.load(out).predict(s.tool_depth, s.parts_depth, s.camera).prediction
+    assert half.part_boxes.shape == full.part_boxes.shape  # (near-ties may swap ranks)
+    assert abs(half.scores - full.scores).max() < 0.02
 
 
 def test_missing_checkpoint(tmp_path, val_dir, capsys):

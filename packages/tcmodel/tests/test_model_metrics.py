@@ -9,6 +9,7 @@ import pytest
 from tcmodel.metrics import (
     Prediction,
     average_precision,
+    breakdown,
     match_boxes,
     rotation_error_deg,
     score_sample,
@@ -77,6 +78,19 @@ def test_score_under_the_threshold_counts_for_ats_only(sample):
     report = summarise([score_sample(pred, sample)])
     assert report["ats"] == 1.0
     assert report["ats_t"] == {"0.5": 1.0, "0.7": 0.0, "0.9": 0.0}
+
+
+def test_breakdown_scores_each_group_on_its_own_samples(sample):
+    right, k_t = perfect(sample)
+    wrong, _ = perfect(sample)
+    other = (k_t + 1) % len(wrong.scores)
+    wrong.scores[[k_t, other]] = wrong.scores[[other, k_t]]
+    scores = [score_sample(p, sample) for p in (right, wrong, right)]
+    groups = breakdown(scores, ["hammer", "axe", "hammer"])
+    assert list(groups) == ["axe", "hammer"]
+    assert groups["hammer"]["samples"] == 2 and groups["hammer"]["ats"] == 1.0
+    assert groups["axe"]["samples"] == 1 and groups["axe"]["ats"] == 0.0
+    assert set(groups["axe"]) == {"samples", "ats", "ape_px", "rot_deg"}
 
 
 def test_boxes_must_overlap_by_half_to_count(sample):

@@ -61,6 +61,17 @@ def read_checkpoint(path: str | Path, variant: str | None = None) -> dict[str, A
     return ckpt
 
 
+def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
+    """A checkpoint for shipping: the weights (float16 when `half`) and the model config, without
+    the optimiser and data-stream state that only resuming needs; loads like any checkpoint."""
+    ckpt = read_checkpoint(src)
+    weights = {
+        k: v.half() if half and v.is_floating_point() else v for k, v in ckpt["model"].items()
+    }
+    keep = {k: ckpt[k] for k in ("step", "best_val_ats", "train_args") if k in ckpt}
+    return save_checkpoint(dst, {"model_config": ckpt["model_config"], "model": weights, **keep})
+
+
 def build_model(ckpt: dict[str, Any]) -> torch.nn.Module:
     """The model of a checkpoint read by `read_checkpoint`, with its weights, in eval mode."""
     from .model import TCGRCNN

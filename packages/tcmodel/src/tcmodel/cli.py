@@ -126,6 +126,22 @@ def _predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="a small checkpoint to ship: weights and config only")
+    p.add_argument("--ckpt", required=True, type=Path, help="a training checkpoint")
+    p.add_argument("--out", required=True, type=Path, help="the exported checkpoint")
+    p.add_argument("--full", action="store_true", help="keep float32 weights (default float16)")
+    p.set_defaults(func=_export)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .checkpoint import export_checkpoint
+
+    out = export_checkpoint(args.ckpt, args.out, half=not args.full)
+    print(f"{out}: {out.stat().st_size / 1e6:.1f} MB")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tcmodel", description="TC-GRCNN: train, evaluate and predict tool constructions."
@@ -134,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_predict(sub)
+    _add_export(sub)
     return parser
 
 

@@ -14,7 +14,7 @@ from typing import Any
 from tcgen import Sample
 
 from .config import PAPER_NAMES
-from .metrics import score_sample, summarise
+from .metrics import breakdown, score_sample, summarise
 from .predict import Predictor, load
 
 WARMUP = 3
@@ -38,8 +38,9 @@ def iter_samples(
 def evaluate(
     predictor: Predictor, samples: Iterable[Sample], limit: int | None = None
 ) -> dict[str, Any]:
-    """The report of one model on `samples` (see DESIGN.md, "Reports")."""
-    scores, times = [], []
+    """The report of one model on `samples` (see DESIGN.md, "Reports"), with ATS, APE and
+    rotation error by part count and by tool family."""
+    scores, times, parts, families = [], [], [], []
     for k, sample in enumerate(samples):
         if limit is not None and k >= limit:
             break
@@ -47,6 +48,8 @@ def evaluate(
         result = predictor.predict_sample(sample)
         times.append(time.perf_counter() - t0)
         scores.append(score_sample(result.prediction, sample))
+        parts.append(str(len(sample.parts)))
+        families.append(sample.tool.family)
     timed = times[WARMUP:] if len(times) > WARMUP else times
     cfg = predictor.cfg
     return {
@@ -54,6 +57,8 @@ def evaluate(
         **summarise(scores),
         "fps": len(timed) / sum(timed) if timed and sum(timed) > 0 else None,
         "preset": cfg.preset,
+        "by_parts": breakdown(scores, parts),
+        "by_family": breakdown(scores, families),
     }
 
 

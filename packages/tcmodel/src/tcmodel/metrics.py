@@ -252,3 +252,16 @@ def summarise(scores: Sequence[SampleScore]) -> dict[str, Any]:
         "box_ap50": ap,
         "geometry_samples": sum(s.ape_abs is not None for s in scores),
     }
+
+
+def breakdown(scores: Sequence[SampleScore], keys: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """ATS, APE and rotation error per group (keys[k] is sample k's group: its part count, its
+    tool family), so a report says where the model fails, not only how often."""
+    groups: dict[str, list[SampleScore]] = {}
+    for key, score in zip(keys, scores, strict=True):
+        groups.setdefault(key, []).append(score)
+    out = {}
+    for key in sorted(groups, key=lambda k: (len(k), k)):
+        full = summarise(groups[key])
+        out[key] = {k: full[k] for k in ("samples", "ats", "ape_px", "rot_deg")}
+    return out
