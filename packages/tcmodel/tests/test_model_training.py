@@ -52,10 +52,11 @@ def test_tiny_overfits_16_samples(tmp_path):
 
 def test_resume_continues_the_run(shard_dir, tmp_path):
     base = dict(shards=str(shard_dir), out=tmp_path, preset="tiny", progress=False, log_every=1)
-    train(TrainArgs(steps=3, **base))
+    before = train(TrainArgs(steps=3, **base))
     first = (tmp_path / "metrics.csv").read_text()
     summary = train(TrainArgs(steps=5, resume=True, **base))
     assert summary["steps"] == 5
+    assert summary["wall_s"] > before["wall_s"] > 0  # the run's time, summed over resumes
     with open(tmp_path / "metrics.csv") as f:
         steps = [int(r["step"]) for r in csv.DictReader(f)]
     assert steps == [1, 2, 3, 4, 5]

@@ -68,7 +68,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Pa
     weights = {
         k: v.half() if half and v.is_floating_point() else v for k, v in ckpt["model"].items()
     }
-    keep = {k: ckpt[k] for k in ("step", "best_val_ats", "train_args") if k in ckpt}
+    keep = {k: ckpt[k] for k in ("step", "best_val_ats", "wall_s", "train_args") if k in ckpt}
     return save_checkpoint(dst, {"model_config": ckpt["model_config"], "model": weights, **keep})
 
 

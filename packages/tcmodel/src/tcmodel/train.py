@@ -190,6 +190,7 @@ def train(
 
     cfg = model_config(args.variant, args.preset, **args.model_overrides)
     start_step, data_state, best, ckpt = 0, DataState(), -1.0, None
+    wall_before, t_start = 0.0, time.perf_counter()  # training seconds, summed over resumes
     if args.resume and last.exists():
         ckpt = read_checkpoint(last)
         if ckpt["config"].variant != args.variant or ckpt["config"].preset != args.preset:
@@ -201,6 +202,7 @@ def train(
         start_step = int(ckpt["step"])
         data_state = DataState.from_dict(ckpt.get("data_state", {}))
         best = float(ckpt.get("best_val_ats", -1.0))
+        wall_before = float(ckpt.get("wall_s", 0.0))
     elif args.resume and rank == 0:
         print(f"no {last} to resume from; starting a new run")
 
@@ -267,6 +269,7 @@ def train(
                     "step": step,
                     "data_state": merged.to_dict(),
                     "best_val_ats": best,
+                    "wall_s": wall_before + time.perf_counter() - t_start,
                     "train_args": {
                         k: str(v) if isinstance(v, Path) else v
                         for k, v in asdict(args).items()
@@ -349,6 +352,7 @@ def train(
         "world_size": world,
         "rank": rank,
         "best_val_ats": best if best >= 0 else None,
+        "wall_s": round(wall_before + time.perf_counter() - t_start, 1),
         "rank_fingerprints": prints,
     }
     if rank == 0:
