@@ -67,7 +67,7 @@ def _write_raw(sample, folder):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--oracle", "--ckpt", "x.pt"], "exactly one of --ckpt FILE or --oracle"),
+        (["--oracle", "--ckpt", "x.pt"], "one of --ckpt FILE or --oracle, not both"),
         (["--oracle", "RAW"], "--oracle needs a sample's labels"),
         (["--ckpt", "missing.pt", "RAW"], "missing.pt: no such checkpoint"),
         (["--oracle", "--shard", "SHARD"], "--shard and --index go together"),
@@ -139,6 +139,27 @@ def test_raw_files_and_the_shard_give_the_same_model_plan(shard, tiny_checkpoint
     assert rc_a == rc_b and err_a == err_b
     if rc_a != 2:
         assert json.loads(a.read_text()) == json.loads(b.read_text())
+
+
+def test_plan_without_a_source_uses_the_default_checkpoint(
+    shard, tiny_checkpoint, tmp_path, monkeypatch, capsys
+):
+    named, default = tmp_path / "named.json", tmp_path / "default.json"
+    argv = ["plan", "--shard", shard, "--index", "2"]
+    rc_named = main([*argv, "--ckpt", tiny_checkpoint, "--out", str(named)])
+    err_named = capsys.readouterr().err
+    monkeypatch.setenv("TCMODEL_CHECKPOINT", tiny_checkpoint)
+    assert main([*argv, "--out", str(default)]) == rc_named
+    assert capsys.readouterr().err == err_named
+    if rc_named != 2:
+        assert json.loads(default.read_text()) == json.loads(named.read_text())
+
+
+def test_plan_with_a_default_checkpoint_that_is_not_there(shard, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("TCMODEL_CHECKPOINT", str(tmp_path / "gone.pt"))
+    argv = ["plan", "--shard", shard, "--index", "0", "--out", str(tmp_path / "p.json")]
+    assert main(argv) == 2
+    assert "TCMODEL_CHECKPOINT" in capsys.readouterr().err and not (tmp_path / "p.json").exists()
 
 
 def test_sim_compares_sources_in_one_table(shard, tiny_checkpoint, tmp_path):

@@ -11,6 +11,7 @@ from .data import DataError, ShardDataset
 from .evaluate import evaluate
 from .model import TCGRCNN
 from .predict import Predictor, Result, load
+from .shipped import default_checkpoint
 from .version import __version__
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "Result",
     "ShardDataset",
     "__version__",
+    "default_checkpoint",
     "evaluate",
     "load",
     "model_config",

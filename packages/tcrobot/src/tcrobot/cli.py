@@ -31,7 +31,12 @@ def _sources(p: argparse.ArgumentParser, several: bool) -> None:
             help="tcmodel checkpoint; repeat to compare several (a Table II row each)",
         )
     else:
-        g.add_argument("--ckpt", metavar="FILE", help="tcmodel checkpoint (last.pt or best.pt)")
+        g.add_argument(
+            "--ckpt",
+            metavar="FILE",
+            help="tcmodel checkpoint (default: the one this repository ships, "
+            "datasets/checkpoints/, or $TCMODEL_CHECKPOINT)",
+        )
     g.add_argument(
         "--oracle", action="store_true", help="the sample's own labels instead of a model"
     )
@@ -63,7 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
         "plan",
         help="a construction plan (JSON, world frame) for one sample or raw depth files",
         description="Plan from shard sample (--shard, --index), or from raw files "
-        "(--tool-depth, --parts-depth, --camera) as a robot has them; raw files need --ckpt.",
+        "(--tool-depth, --parts-depth, --camera) as a robot has them; without --ckpt or --oracle "
+        "it uses the checkpoint this repository ships.",
     )
     _sources(p, several=False)
     p.add_argument("--shard", help="an MCAP shard, job directory or glob")
@@ -117,8 +123,8 @@ def run_plan(args: argparse.Namespace) -> int:
     from .plan import make_plan
     from .prediction import PredictionError, load_model, oracle
 
-    if bool(args.ckpt) == bool(args.oracle):
-        return _fail("plan", "give exactly one of --ckpt FILE or --oracle")
+    if args.ckpt and args.oracle:
+        return _fail("plan", "give one of --ckpt FILE or --oracle, not both")
     raw = [args.tool_depth, args.parts_depth, args.camera]
     from_shard = args.shard is not None or args.index is not None
     if from_shard == any(x is not None for x in raw):
@@ -151,6 +157,14 @@ def run_plan(args: argparse.Namespace) -> int:
             parts_depth = load_depth(args.parts_depth, camera)
         if args.ckpt and not Path(args.ckpt).is_file():
             return _fail("plan", f"{args.ckpt}: no such checkpoint")
+        if not args.oracle and not args.ckpt:
+            from tcmodel import default_checkpoint
+            from tcmodel.checkpoint import CheckpointError
+
+            try:
+                args.ckpt = str(default_checkpoint())
+            except CheckpointError as e:
+                return _fail("plan", e)
         prediction = (
             oracle(sample)
             if args.oracle
