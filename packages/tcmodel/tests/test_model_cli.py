@@ -108,6 +108,16 @@ def test_predict_prints_ranked_pairs(trained_ckpt, val_dir, capsys):
     assert len(top["attach_xyz"]) == 2
 
 
+def test_predict_without_a_checkpoint_names_the_ways_to_give_one(
+    val_dir, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)  # no shipped checkpoint found from here ...
+    monkeypatch.setenv("TCMODEL_CHECKPOINT", str(tmp_path / "none.pt"))  # ... nor named
+    shard = next(val_dir.glob("*.mcap"))
+    assert main(["predict", "--shard", str(shard), "--index", "0"]) == 2
+    assert "TCMODEL_CHECKPOINT" in capsys.readouterr().err
+
+
 def test_python_api(trained_ckpt, samples):
     model = tcmodel.load(trained_ckpt)
     s = samples[0]
@@ -121,6 +131,8 @@ def test_exported_checkpoint_is_smaller_and_predicts_the_same(trained_ckpt, samp
     out = tmp_path / "model.pt"
     assert main(["export", "--ckpt", str(trained_ckpt), "--out", str(out)]) == 0
     assert out.stat().st_size < trained_ckpt.stat().st_size / 2  # no optimiser, float16
+    info = json.loads(out.with_suffix(".json").read_text())
+    assert info["model_config"]["preset"] == "tiny" and info["step"] == 3
     s = samples[0]
     full = tcmodel.load(trained_ckpt).predict(s.tool_depth, s.parts_depth, s.camera).prediction
     half = tcmodel.load(out).predict(s.tool_depth, s.parts_depth, s.camera).prediction

@@ -7,6 +7,7 @@ that says what is wrong rather than a key error deep in `load_state_dict`.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -63,13 +64,23 @@ def read_checkpoint(path: str | Path, variant: str | None = None) -> dict[str, A
 
 def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
     """A checkpoint for shipping: the weights (float16 when `half`) and the model config, without
-    the optimiser and data-stream state that only resuming needs; loads like any checkpoint."""
+    the optimiser and data-stream state that only resuming needs; loads like any checkpoint.
+
+    Beside it, DST with the suffix .json: the model config and how it was trained, to read
+    without torch."""
     ckpt = read_checkpoint(src)
     weights = {
         k: v.half() if half and v.is_floating_point() else v for k, v in ckpt["model"].items()
     }
     keep = {k: ckpt[k] for k in ("step", "best_val_ats", "wall_s", "train_args") if k in ckpt}
-    return save_checkpoint(dst, {"model_config": ckpt["model_config"], "model": weights, **keep})
+    info = {
+        "model_config": ckpt["model_config"],
+        **keep,
+        "weights": "float16" if half else "float32",
+    }
+    path = save_checkpoint(dst, {"model_config": ckpt["model_config"], "model": weights, **keep})
+    path.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    return path
 
 
 def build_model(ckpt: dict[str, Any]) -> torch.nn.Module:

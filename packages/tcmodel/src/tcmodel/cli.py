@@ -99,7 +99,11 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("predict", help="one prediction as JSON")
-    p.add_argument("--ckpt", required=True, type=Path)
+    p.add_argument(
+        "--ckpt",
+        type=Path,
+        help="checkpoint (default: the one this repository ships, or $TCMODEL_CHECKPOINT)",
+    )
     p.add_argument("--shard", required=True, type=Path)
     p.add_argument("--index", required=True, type=int, help="scene index in the shard")
     p.add_argument("--device", default="cpu")
@@ -109,8 +113,9 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 def _predict(args: argparse.Namespace) -> int:
     from .data import open_reader
     from .predict import load
+    from .shipped import default_checkpoint
 
-    predictor = load(args.ckpt, device=args.device)
+    predictor = load(args.ckpt or default_checkpoint(), device=args.device)
     reader = open_reader(args.shard)
     try:
         sample = reader[args.index]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .checkpoint import CheckpointError
 
-SHIPPED = Path("datasets/checkpoints/tc-grcnn-sr-small/model.pt")
+SHIPPED = Path("datasets/checkpoints/default/model.pt")
 ENV = "TCMODEL_CHECKPOINT"
 
 

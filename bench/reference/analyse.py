@@ -1,0 +1,152 @@
+"""What limits the reference runs: their curves side by side, why each test sample fails, and a
+picture of typical failures (docs/results.md).
+
+    .venv/bin/python bench/reference/analyse.py --ref runs/reference --out docs/images/results
+
+Every test sample is sorted into one outcome: `correct` (the top pair is the target pair),
+`tool missed` (no tool detection at IoU >= 0.5), `part missed` (one of the target's two parts
+has no detection at IoU >= 0.5, so no pair can be right), or `wrong pair` (both target parts
+were detected but another pair scored higher).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tcgen import Sample
+from tcgen.preview import colourise
+from tcmodel.config import PAPER_NAMES, VARIANTS
+from tcmodel.evaluate import iter_samples
+from tcmodel.metrics import box_iou, match_boxes
+from tcmodel.predict import load
+
+OUTCOMES = ("correct", "tool missed", "part missed", "wrong pair")
+GREEN, RED, WHITE = (60, 200, 60), (60, 60, 230), (255, 255, 255)
+
+
+def outcome(prediction, sample: Sample) -> tuple[str, int]:
+    """(outcome, index of the top pair) of one prediction."""
+    gt = np.array([p.box for p in sample.parts], dtype=np.float64)
+    position = {p.index: k for k, p in enumerate(sample.parts)}
+    t0, t1 = (position[i] for i in sample.target.parts)
+    match = match_boxes(prediction.part_boxes, gt)
+    top = int(np.argmax(prediction.scores))
+    a, b = prediction.pairs[top]
+    if {int(match[a]), int(match[b])} == {t0, t1}:
+        return "correct", top
+    if box_iou(prediction.tool_box[None], np.array([sample.tool.box]))[0, 0] < 0.5:
+        return "tool missed", top
+    if t0 not in match or t1 not in match:
+        return "part missed", top
+    return "wrong pair", top
+
+
+def smooth(values: list[float], window: int = 25) -> np.ndarray:
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) < window:
+        return v
+    return np.convolve(v, np.ones(window) / window, mode="valid")
+
+
+def plot_curves(ref: Path, variants: list[str], path: Path) -> None:
+    """The pair-branch losses and validation ATS of every run, on shared axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = ("fitness", "attach", "quaternion", "val_ats")
+    fig, axes = plt.subplots(1, 4, figsize=(18, 4))
+    for v in variants:
+        with open(ref / v / "metrics.csv") as f:
+            rows = list(csv.DictReader(f))
+        for ax, key in zip(axes, keys, strict=True):
+            pts = [(int(r["step"]), float(r[key])) for r in rows if r.get(key)]
+            if not pts:
+                continue
+            steps, vals = zip(*pts, strict=True)
+            if key == "val_ats":
+                ax.plot(steps, vals, marker="o", label=PAPER_NAMES[v])
+            else:
+                ys = smooth(list(vals))
+                ax.plot(steps[len(steps) - len(ys) :], ys, label=PAPER_NAMES[v])
+    for ax, key in zip(axes, keys, strict=True):
+        ax.set_title("validation ATS" if key == "val_ats" else f"{key} loss (smoothed)")
+        ax.set_xlabel("step")
+        if key != "val_ats":
+            ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def panel(sample: Sample, prediction, top: int, label: str) -> np.ndarray:
+    """Tool image | parts image: the target pair in green, the model's top pair in red."""
+    tool = colourise(sample.tool_depth, sample.camera, 0.06)
+    parts = colourise(sample.parts_depth, sample.camera, 0.06)
+    x1, y1, x2, y2 = (round(c) for c in prediction.tool_box)
+    cv2.rectangle(tool, (x1, y1), (x2, y2), WHITE, 1)
+    position = {p.index: k for k, p in enumerate(sample.parts)}
+    for i in sample.target.parts:
+        x1, y1, x2, y2 = sample.parts[position[i]].box
+        cv2.rectangle(parts, (x1, y1), (x2, y2), GREEN, 2)
+    for k in prediction.pairs[top]:
+        x1, y1, x2, y2 = (round(c) for c in prediction.part_boxes[k])
+        cv2.rectangle(parts, (x1, y1), (x2, y2), RED, 1)
+    image = np.hstack([tool, np.full((tool.shape[0], 4, 3), 255, np.uint8), parts])
+    text = f"{label}: {sample.tool.family}, {len(sample.parts)} parts"
+    cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, WHITE, 1, cv2.LINE_AA)
+    return image
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ref", type=Path, default=Path("runs/reference"))
+    ap.add_argument("--out", type=Path, default=Path("docs/images/results"))
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    ap.add_argument("--picture-of", default="tc-grcnn-sr", help="variant whose failures to draw")
+    ap.add_argument("--rows", type=int, default=3, help="failures drawn of each kind")
+    ap.add_argument("--limit", type=int, help="only the first N test samples (a quick look)")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    plot_curves(args.ref, args.variants, args.out / "curves-all.png")
+    for v in args.variants:
+        if (args.ref / v / "curves.png").exists():  # written when a run ends
+            shutil.copy(args.ref / v / "curves.png", args.out / f"{v}-curves.png")
+
+    samples = list(iter_samples(args.ref / "data" / "test", args.limit))
+    summary: dict[str, dict] = {}
+    drawn: dict[str, list[np.ndarray]] = {"part missed": [], "wrong pair": []}
+    for v in args.variants:
+        model = load(args.ref / v / "last.pt")
+        counts: Counter = Counter()
+        by_parts: dict[str, Counter] = {}
+        for sample in samples:
+            prediction = model.predict_sample(sample).prediction
+            kind, top = outcome(prediction, sample)
+            counts[kind] += 1
+            by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
+            if v == args.picture_of and kind in drawn and len(drawn[kind]) < args.rows:
+                drawn[kind].append(panel(sample, prediction, top, kind))
+        summary[v] = {
+            "outcomes": {k: counts[k] for k in OUTCOMES},
+            "by_parts": {n: {k: c[k] for k in OUTCOMES} for n, c in sorted(by_parts.items())},
+        }
+        print(PAPER_NAMES[v], {k: counts[k] for k in OUTCOMES})
+    (args.out / "failures.json").write_text(json.dumps(summary, indent=2) + "\n")
+    rows = drawn["wrong pair"] + drawn["part missed"]
+    if rows:
+        cv2.imwrite(str(args.out / "failures.png"), np.vstack(rows))
+
+
+if __name__ == "__main__":
+    main()

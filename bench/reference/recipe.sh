@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# The reference runs of docs/results.md, stage by stage: the data, all four variants trained on
+# the same data for the same steps, their Table I and Table II, the checkpoint we ship.
+#
+#   bench/reference/recipe.sh data            # train 8,000 / val 100 / test 500 samples
+#   bench/reference/recipe.sh train           # the four variants at once, one thread each
+#   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
+#   bench/reference/recipe.sh eval            # Table I  -> $REF/table1.{json,md}
+#   bench/reference/recipe.sh sim             # Table II -> $REF/table2*.{json,md}
+#   bench/reference/recipe.sh ship            # the best variant -> datasets/checkpoints/
+#
+# Seeds: training 10000, validation 20000, test 30000. tcgen derives every sample from
+# (job seed, scene index), so the three sets share no sample; the test set is the paper's
+# 500 samples of 3 to 6 parts (tcgen's default --parts 3-6).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+BIN=${BIN:-.venv/bin}
+REF=${REF:-runs/reference}
+STEPS=${STEPS:-8000}
+VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
+GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
+# AdamW with a cosine schedule rather than the paper's constant SGD: from scratch and with
+# ~1/20 of the paper's 120,000 steps, SGD at lr 0.001 barely moves the pair heads
+TRAIN=(--preset small --steps "$STEPS" --batch-size 2 --optimizer adamw --lr 0.001
+       --schedule cosine --warmup 200 --val "$REF/data/val" --val-every 1000 --val-samples 100
+       --ckpt-every 250 --log-every 20 --seed 0 --no-progress)
+
+stage=${1:?usage: recipe.sh data|train|eval|sim|ship [--resume]}
+shift
+case "$stage" in
+data)
+    "$BIN/tcgen" shard --n 8000 --seed 10000 --out "$REF/data/train" "${GEN[@]}"
+    "$BIN/tcgen" shard --n 100 --seed 20000 --out "$REF/data/val" "${GEN[@]}"
+    "$BIN/tcgen" shard --n 500 --seed 30000 --out "$REF/data/test" "${GEN[@]}"
+    ;;
+train)
+    # four runs at once on one thread each: on 2 cores every run gets the same share of the
+    # machine, and the four finish together
+    for v in $VARIANTS; do
+        OMP_NUM_THREADS=1 "$BIN/tcmodel" train --shards "$REF/data/train" --out "$REF/$v" \
+            --variant "$v" "${TRAIN[@]}" "$@" > "$REF/$v.log" 2>&1 &
+    done
+    wait
+    ;;
+eval)
+    ckpts=()
+    for v in $VARIANTS; do ckpts+=("$REF/$v/last.pt"); done
+    OMP_NUM_THREADS=1 "$BIN/tcmodel" eval --shards "$REF/data/test" --ckpt "${ckpts[@]}" \
+        --out "$REF/table1.json"
+    ;;
+sim)
+    args=()
+    for v in $VARIANTS; do args+=(--ckpt "$REF/$v/last.pt"); done
+    "$BIN/tcrobot" sim "${args[@]}" --shards "$REF/data/test" --out "$REF/table2.json"
+    "$BIN/tcrobot" sim --oracle --shards "$REF/data/test" --out "$REF/table2-oracle.json"
+    ;;
+ship)
+    # the exported file itself (float16 weights) is what eval.json scores
+    out=datasets/checkpoints/default
+    "$BIN/tcmodel" export --ckpt "$REF/${BEST:-tc-grcnn-sr}/last.pt" --out "$out/model.pt"
+    cp "$REF/${BEST:-tc-grcnn-sr}/curves.png" "$out/curves.png"
+    OMP_NUM_THREADS=1 "$BIN/tcmodel" eval --shards "$REF/data/test" --ckpt "$out/model.pt" \
+        --out "$out/eval.json"
+    ;;
+*)
+    echo "unknown stage $stage" >&2
+    exit 2
+    ;;
+esac
