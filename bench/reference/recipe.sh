@@ -6,7 +6,7 @@
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
 #   bench/reference/recipe.sh eval            # Table I  -> $REF/table1.{json,md}
-#   bench/reference/recipe.sh sim             # Table II -> $REF/table2*.{json,md}
+#   bench/reference/recipe.sh sim             # Table II -> $REF/table2.{json,md}
 #   bench/reference/recipe.sh ship            # the best variant -> datasets/checkpoints/
 #
 # Seeds: training 10000, validation 20000, test 30000. tcgen derives every sample from
@@ -49,10 +49,10 @@ eval)
         --out "$REF/table1.json"
     ;;
 sim)
-    args=()
+    args=(--oracle)
     for v in $VARIANTS; do args+=(--ckpt "$REF/$v/last.pt"); done
-    "$BIN/tcrobot" sim "${args[@]}" --shards "$REF/data/test" --out "$REF/table2.json"
-    "$BIN/tcrobot" sim --oracle --shards "$REF/data/test" --out "$REF/table2-oracle.json"
+    OMP_NUM_THREADS=1 "$BIN/tcrobot" sim "${args[@]}" --shards "$REF/data/test" \
+        --out "$REF/table2.json"
     ;;
 ship)
     # the exported file itself (float16 weights) is what eval.json scores

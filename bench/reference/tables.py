@@ -1,0 +1,142 @@
+"""Tables I and II of the reference runs beside the paper's, as markdown for docs/results.md.
+
+    .venv/bin/python bench/reference/tables.py --ref runs/reference [--figures docs/images/results]
+
+Reads `table1.json` (`recipe.sh eval`), `table2.json` (`recipe.sh sim`) and, if present,
+`failures.json` (`analyse.py`); prints the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from tcmodel.config import PAPER_NAMES
+
+# The paper's Table I: ATS, ATS-T(0.5), ATS-T(0.7), ATS-T(0.9) in %, APE (px), RQE, fps
+PAPER_TABLE1 = {
+    "tc-rcnn-or": (32.2, 31.0, 16.2, 2.2, 26.32, 0.19, 7.6),
+    "tc-grcnn-or": (27.6, 27.4, 19.4, 3.6, 24.26, 0.26, 7.1),
+    "tc-rcnn-sr": (56.0, 54.4, 46.4, 20.2, 7.05, 0.05, 7.9),
+    "tc-grcnn-sr": (63.8, 63.8, 63.4, 53.6, 5.15, 0.06, 7.2),
+}
+# The paper's Table II (a physical Baxter, 10 trials per part count): successes of 3, 4, 5, 6
+PAPER_TABLE2 = {
+    "tc-rcnn-or": (2, 2, 1, 0),
+    "tc-grcnn-or": (2, 0, 0, 1),
+    "tc-rcnn-sr": (6, 4, 6, 4),
+    "tc-grcnn-sr": (8, 6, 7, 6),
+}
+ORDER = ("tc-rcnn-or", "tc-grcnn-or", "tc-rcnn-sr", "tc-grcnn-sr")  # the paper's row order
+
+
+def pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def num(x: float | None, digits: int = 2) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def table1(reports: list[dict], width: int) -> str:
+    """Ours and the paper's, row by row; APE also as a fraction of the image width, because the
+    paper's 5.15 px are at 640 px and ours at `width`."""
+    by_variant = {r["variant"]: r for r in reports}
+    rows = [
+        "| Algorithm | | ATS | ATS-T(0.5) | ATS-T(0.7) | ATS-T(0.9) | APE (px) | APE (% width) "
+        "| RQE | rot (deg) | box AP50 | fps |",
+        "|" + "---|" * 12,
+    ]
+    for v in ORDER:
+        p = PAPER_TABLE1[v]
+        rows.append(
+            f"| {PAPER_NAMES[v]} | paper | {p[0]} | {p[1]} | {p[2]} | {p[3]} | {p[4]} "
+            f"| {100 * p[4] / 640:.2f} | {p[5]} | - | - | {p[6]} |"
+        )
+        r = by_variant.get(v)
+        if r is None:
+            continue
+        t = r["ats_t"]
+        ape = r["ape_px"]
+        rows.append(
+            f"| | **ours** | {pct(r['ats'])} | {pct(t['0.5'])} | {pct(t['0.7'])} "
+            f"| {pct(t['0.9'])} | {num(ape)} | {num(None if ape is None else 100 * ape / width)} "
+            f"| {num(r['rqe'])} | {num(r['rot_deg'], 1)} | {pct(r['box_ap50'])} "
+            f"| {num(r['fps'], 1)} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def table2(runs: list[dict]) -> str:
+    rows = ["| Algorithm | | 3 | 4 | 5 | 6 | Total |", "|" + "---|" * 7]
+
+    def ours(run: dict) -> str:
+        cells = []
+        for n in ("3", "4", "5", "6"):
+            c = run["by_parts"].get(n, {"successes": 0, "trials": 0})
+            cells.append(f"{c['successes']}/{c['trials']}")
+        return " | ".join(cells) + f" | {pct(run['total']['rate'])}%"
+
+    by_source = {Path(r["source"]).parent.name: r for r in runs if r["source"] != "oracle"}
+    for v in ORDER:
+        p = PAPER_TABLE2[v]
+        rows.append(
+            f"| {PAPER_NAMES[v]} | paper (Baxter) | "
+            + " | ".join(f"{s}/10" for s in p)
+            + f" | {100 * sum(p) / 40:.1f}% |"
+        )
+        if v in by_source:
+            rows.append(f"| | **ours** (sim) | {ours(by_source[v])} |")
+    for r in runs:
+        if r["source"] == "oracle":
+            rows.append(f"| oracle (the labels) | ours (sim) | {ours(r)} |")
+    return "\n".join(rows) + "\n"
+
+
+def breakdown(reports: list[dict], key: str) -> str:
+    """ATS of every variant per part count or per tool family."""
+    groups = sorted(
+        {g for r in reports for g in r[key]}, key=lambda g: (len(g), g) if key == "by_parts" else g
+    )
+    by_variant = {r["variant"]: r for r in reports}
+    head = "| " + ("parts" if key == "by_parts" else "tool family") + " | samples | "
+    rows = [head + " | ".join(PAPER_NAMES[v] for v in ORDER if v in by_variant) + " |"]
+    rows.append("|" + "---|" * (2 + len([v for v in ORDER if v in by_variant])))
+    for g in groups:
+        n = next(r[key][g]["samples"] for r in reports if g in r[key])
+        cells = [pct(by_variant[v][key].get(g, {}).get("ats")) for v in ORDER if v in by_variant]
+        rows.append(f"| {g} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def outcomes(failures: dict) -> str:
+    kinds = ("correct", "tool missed", "part missed", "wrong pair")
+    rows = ["| Algorithm | " + " | ".join(kinds) + " |", "|" + "---|" * (1 + len(kinds))]
+    for v in ORDER:
+        if v in failures:
+            o = failures[v]["outcomes"]
+            rows.append(f"| {PAPER_NAMES[v]} | " + " | ".join(str(o[k]) for k in kinds) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ref", type=Path, default=Path("runs/reference"))
+    ap.add_argument("--figures", type=Path, default=Path("docs/images/results"))
+    ap.add_argument("--width", type=int, default=320, help="image width of the test set")
+    args = ap.parse_args()
+    reports = json.loads((args.ref / "table1.json").read_text())
+    print("## Table I\n\n" + table1(reports, args.width))
+    if (args.ref / "table2.json").exists():
+        runs = json.loads((args.ref / "table2.json").read_text())["runs"]
+        print("## Table II\n\n" + table2(runs))
+    print("## ATS by part count\n\n" + breakdown(reports, "by_parts"))
+    print("## ATS by tool family\n\n" + breakdown(reports, "by_family"))
+    failures = args.figures / "failures.json"
+    if failures.exists():
+        print("## Outcomes\n\n" + outcomes(json.loads(failures.read_text())))
+
+
+if __name__ == "__main__":
+    main()
