@@ -51,6 +51,13 @@ def test_pairs_cover_every_i_lt_j_and_only_constructions_score(scenes):
                 assert p.attach_xyz is not None and p.quaternions is not None
 
 
+def test_pair_lookup_in_either_order_and_a_missing_pair_named(scenes):
+    sample = scenes[0].sample
+    assert sample.pair(1, 0) is sample.pair(0, 1)
+    with pytest.raises(KeyError, match="no pair of parts 0 and 99"):
+        sample.pair(0, 99)  # a KeyError, not a StopIteration that ends a caller's loop
+
+
 def test_target_rotation_puts_part_vertices_where_the_tool_has_them(scenes):
     """q applied to a part on the table gives the pose its role has in the tool scene."""
     for scene in scenes:

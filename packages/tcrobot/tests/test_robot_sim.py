@@ -57,6 +57,32 @@ def test_labelled_placement_gives_exactly_the_fitness(scenes):
         assert abs(iou - target.fitness) < 1e-9
 
 
+def test_a_model_s_boxes_in_another_order_build_the_same(scenes, oracle_outcomes):
+    """A model's plan indexes its own detections, which come in its own order: the simulator
+    builds with the parts under the grasps, so the order of the boxes changes nothing."""
+    tried = 0
+    for scene, out in zip(scenes, oracle_outcomes, strict=True):
+        if not out.success or tried == 8:
+            continue
+        s = scene.sample
+        right = oracle(s)
+        order = np.roll(np.arange(len(right.boxes)), 1)  # box k of the model is part order[k]
+        where = {int(part): k for k, part in enumerate(order)}
+        shuffled = Prediction(
+            right.boxes[order],
+            (where[right.pair[0]], where[right.pair[1]]),
+            right.score,
+            right.attach_uv,
+            right.quaternions,
+            right.attach_xyz,
+        )
+        outcome = execute(scene, make_plan(shuffled, s.parts_depth, s.camera))
+        assert sorted(outcome.built) == sorted(right.pair) and outcome.success
+        assert outcome.iou == out.iou
+        tried += 1
+    assert tried == 8
+
+
 def test_a_wrong_pair_fails(scenes):
     """Two parts that are no construction, given the target's rotations, build no tool."""
     tried = 0

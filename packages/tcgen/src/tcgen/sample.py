@@ -114,7 +114,10 @@ class Sample:
     def pair(self, i: int, j: int) -> PairLabel:
         """The pair label of parts i and j, in either order."""
         key = sorted((i, j))
-        return next(p for p in self.pairs if p.parts == key)
+        found = next((p for p in self.pairs if p.parts == key), None)
+        if found is None:
+            raise KeyError(f"sample {self.scene_index} has no pair of parts {i} and {j}")
+        return found
 
     @property
     def tool_depth_m(self) -> np.ndarray:

@@ -30,6 +30,7 @@ PAD_TOLERANCE = 0.002  # m a finger pad may press into something: contact, mesh 
 PART_TOLERANCE = 0.005  # m the built tool may press into another part
 TABLE_TOLERANCE = 0.01  # m the built tool may press into the table (it settles when let go)
 TABLE_HALF_SIZE = 0.5
+PICK_RADIUS_PX = 3  # window about a pick's pixel in which the picked part is looked up
 
 
 @dataclass
@@ -41,6 +42,7 @@ class Outcome:
     fitness: float  # the labelled fitness of the chosen pair: what a perfect build scores
     reason: str | None = None
     problems: list[str] = field(default_factory=list)  # grasp or placement trouble seen
+    built: list[int] = field(default_factory=list)  # the scene parts picked, as the plan's pair
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -212,6 +214,29 @@ def built_iou(
     return float(inter / union) if union > 0 else 0.0
 
 
+def part_under(scene: Scene, point_world: np.ndarray, radius: int = PICK_RADIUS_PX) -> int | None:
+    """The scene part whose pixels lie under a world point in the parts image, if any.
+
+    A model's plan indexes its own detections, not the scene's parts: the part the gripper
+    closes on is the one seen at its pick point (the most common instance id in a small
+    window about the point's pixel, since a grasp centre on a thin part can fall a pixel off).
+    """
+    camera = scene.sample.camera
+    R = Rotation.from_quat(camera.pose_world.orientation).as_matrix()
+    x, y, z = R.T @ (np.asarray(point_world, dtype=np.float64) - camera.pose_world.position)
+    if z <= 0:
+        return None
+    K = camera.intrinsics
+    u, v = round(K[0, 0] * x / z + K[0, 2]), round(K[1, 1] * y / z + K[1, 2])
+    mask = scene.sample.parts_mask
+    window = mask[max(0, v - radius) : v + radius + 1, max(0, u - radius) : u + radius + 1]
+    ids = window[window > 0]
+    if ids.size == 0:
+        return None
+    mask_id = int(np.bincount(ids).argmax())
+    return next((k for k, p in enumerate(scene.sample.parts) if p.mask_id == mask_id), None)
+
+
 def execute(
     scene: Scene, plan: Plan, gripper: Gripper | None = None, strict: bool = False
 ) -> Outcome:
@@ -223,26 +248,32 @@ def execute(
     tool's shape alone.
     """
     gripper = gripper or Gripper()
-    fitness = float(scene.sample.pair(*plan.pair).fitness)
+    picked = [part_under(scene, step.pick[:3, 3]) for step in plan.parts]
+    if picked[0] is None or picked[1] is None or picked[0] == picked[1]:
+        why = "no part under a pick" if None in picked else "both picks on one part"
+        return Outcome(False, 0.0, 0.0, why)
+    pair = (picked[0], picked[1])
+    fitness = float(scene.sample.pair(*pair).fitness)
     cell = workcell()
     cell.load(scene, gripper)
     problems: list[str] = []
-    for step in plan.parts:
+    for k, step in zip(pair, plan.parts, strict=True):
         if not step.grasp.feasible or step.grasp.width > gripper.opening:
             problems.append(
-                f"part {step.index}: {1000 * step.grasp.width:.0f} mm is wider than the "
+                f"part {k}: {1000 * step.grasp.width:.0f} mm is wider than the "
                 f"gripper opens ({1000 * gripper.opening:.0f} mm)"
             )
-        body = cell.parts[step.index]
+        body = cell.parts[k]
         problem = cell.grasp_problem(body, step.pick, step.grasp.width)
         if problem is not None:
-            problems.append(f"part {step.index}: {problem}")
+            problems.append(f"part {k}: {problem}")
         cell.move(body, step.motion @ cell.pose(body))
-        problems += [f"part {step.index}: {p}" for p in cell.placement_problems(body, plan.pair)]
-    finals = [cell.pose(cell.parts[k]) for k in plan.pair]
-    iou = built_iou(scene, plan.pair, finals, plan.build_point)
+        problems += [f"part {k}: {p}" for p in cell.placement_problems(body, pair)]
+    finals = [cell.pose(cell.parts[k]) for k in pair]
+    iou = built_iou(scene, pair, finals, plan.build_point)
+    built = list(pair)
     if strict and problems:
-        return Outcome(False, iou, fitness, problems[0], problems)
+        return Outcome(False, iou, fitness, problems[0], problems, built)
     if iou < SUCCESS_IOU:
-        return Outcome(False, iou, fitness, f"IoU {iou:.2f} < {SUCCESS_IOU}", problems)
-    return Outcome(True, iou, fitness, None, problems)
+        return Outcome(False, iou, fitness, f"IoU {iou:.2f} < {SUCCESS_IOU}", problems, built)
+    return Outcome(True, iou, fitness, None, problems, built)

@@ -99,6 +99,7 @@ class _Worker:
         outcome = execute(scene, plan, self.gripper, self.strict)
         row.update(
             pair=list(plan.pair),
+            built=outcome.built,
             success=outcome.success,
             iou=round(outcome.iou, 6),
             fitness=outcome.fitness,
@@ -169,9 +170,12 @@ def run_trials(
         return rows
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init, initargs=settings) as pool:
-        for k, result in enumerate(pool.imap(_run, tasks, chunksize=1), 1):
+        done = 0
+        for done, result in enumerate(pool.imap(_run, tasks, chunksize=1), 1):
             rows += result
-            report(k)
+            report(done)
+    if done != len(tasks):  # a StopIteration raised in a worker ends imap early, silently
+        raise RuntimeError(f"tcrobot sim: only {done} of {len(tasks)} samples came back")
     return rows
 
 
