@@ -145,7 +145,8 @@ def main() -> None:
     (args.out / "failures.json").write_text(json.dumps(summary, indent=2) + "\n")
     rows = drawn["wrong pair"] + drawn["part missed"]
     if rows:
-        cv2.imwrite(str(args.out / "failures.png"), np.vstack(rows))
+        picture = args.out / "failures.jpg"  # a photo-like picture: JPEG keeps it small
+        cv2.imwrite(str(picture), np.vstack(rows), [cv2.IMWRITE_JPEG_QUALITY, 85])
 
 
 if __name__ == "__main__":
