@@ -19,8 +19,8 @@ REF=${REF:-runs/reference}
 STEPS=${STEPS:-8000}
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
-# AdamW with a cosine schedule rather than the paper's constant SGD: from scratch and with
-# ~1/20 of the paper's 120,000 steps, SGD at lr 0.001 barely moves the pair heads
+# AdamW with a cosine schedule rather than the paper's constant SGD (momentum 0.9, lr 0.001):
+# from scratch and with 1/15 of the paper's 120,000 steps it learns faster (docs/model.md)
 TRAIN=(--preset small --steps "$STEPS" --batch-size 2 --optimizer adamw --lr 0.001
        --schedule cosine --warmup 200 --val "$REF/data/val" --val-every 1000 --val-samples 100
        --ckpt-every 250 --log-every 20 --seed 0 --no-progress)
