@@ -23,6 +23,7 @@ from tcgen.generate import Scene
 from tcgen.geometry import apply
 
 from .grasp import Gripper
+from .perception import world_from_camera
 from .plan import Plan
 
 SUCCESS_IOU = 0.5
@@ -222,12 +223,11 @@ def part_under(scene: Scene, point_world: np.ndarray, radius: int = PICK_RADIUS_
     window about the point's pixel, since a grasp centre on a thin part can fall a pixel off).
     """
     camera = scene.sample.camera
-    R = Rotation.from_quat(camera.pose_world.orientation).as_matrix()
-    x, y, z = R.T @ (np.asarray(point_world, dtype=np.float64) - camera.pose_world.position)
-    if z <= 0:
+    T = np.linalg.inv(world_from_camera(camera))
+    point_cam = T[:3, :3] @ np.asarray(point_world, dtype=np.float64) + T[:3, 3]
+    if point_cam[2] <= 0:
         return None
-    K = camera.intrinsics
-    u, v = round(K[0, 0] * x / z + K[0, 2]), round(K[1, 1] * y / z + K[1, 2])
+    u, v = (round(c) for c in camera.project(point_cam)[0])
     mask = scene.sample.parts_mask
     window = mask[max(0, v - radius) : v + radius + 1, max(0, u - radius) : u + radius + 1]
     ids = window[window > 0]
