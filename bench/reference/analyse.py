@@ -24,28 +24,22 @@ from tcgen import Sample
 from tcgen.preview import colourise
 from tcmodel.config import PAPER_NAMES, VARIANTS
 from tcmodel.evaluate import iter_samples
-from tcmodel.metrics import box_iou, match_boxes
+from tcmodel.metrics import Prediction, SampleScore, score_sample
 from tcmodel.predict import load
 
 OUTCOMES = ("correct", "tool missed", "part missed", "wrong pair")
 GREEN, RED, WHITE = (60, 200, 60), (60, 60, 230), (255, 255, 255)
 
 
-def outcome(prediction, sample: Sample) -> tuple[str, int]:
-    """(outcome, index of the top pair) of one prediction."""
-    gt = np.array([p.box for p in sample.parts], dtype=np.float64)
-    position = {p.index: k for k, p in enumerate(sample.parts)}
-    t0, t1 = (position[i] for i in sample.target.parts)
-    match = match_boxes(prediction.part_boxes, gt)
-    top = int(np.argmax(prediction.scores))
-    a, b = prediction.pairs[top]
-    if {int(match[a]), int(match[b])} == {t0, t1}:
-        return "correct", top
-    if box_iou(prediction.tool_box[None], np.array([sample.tool.box]))[0, 0] < 0.5:
-        return "tool missed", top
-    if t0 not in match or t1 not in match:
-        return "part missed", top
-    return "wrong pair", top
+def outcome(score: SampleScore) -> str:
+    """Which of OUTCOMES one scored prediction is."""
+    if score.correct:
+        return "correct"
+    if not score.tool_found:
+        return "tool missed"
+    if not score.target_found:
+        return "part missed"
+    return "wrong pair"
 
 
 def smooth(values: list[float], window: int = 25) -> np.ndarray:
@@ -88,7 +82,7 @@ def plot_curves(ref: Path, variants: list[str], path: Path) -> None:
     plt.close(fig)
 
 
-def panel(sample: Sample, prediction, top: int, label: str) -> np.ndarray:
+def panel(sample: Sample, prediction: Prediction, label: str) -> np.ndarray:
     """Tool image | parts image: the target pair in green, the model's top pair in red."""
     tool = colourise(sample.tool_depth, sample.camera, 0.06)
     parts = colourise(sample.parts_depth, sample.camera, 0.06)
@@ -98,7 +92,7 @@ def panel(sample: Sample, prediction, top: int, label: str) -> np.ndarray:
     for i in sample.target.parts:
         x1, y1, x2, y2 = sample.parts[position[i]].box
         cv2.rectangle(parts, (x1, y1), (x2, y2), GREEN, 2)
-    for k in prediction.pairs[top]:
+    for k in prediction.pairs[int(np.argmax(prediction.scores))]:
         x1, y1, x2, y2 = (round(c) for c in prediction.part_boxes[k])
         cv2.rectangle(parts, (x1, y1), (x2, y2), RED, 1)
     image = np.hstack([tool, np.full((tool.shape[0], 4, 3), 255, np.uint8), parts])
@@ -132,11 +126,11 @@ def main() -> None:
         by_parts: dict[str, Counter] = {}
         for sample in samples:
             prediction = model.predict_sample(sample).prediction
-            kind, top = outcome(prediction, sample)
+            kind = outcome(score_sample(prediction, sample))
             counts[kind] += 1
             by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
             if v == args.picture_of and kind in drawn and len(drawn[kind]) < args.rows:
-                drawn[kind].append(panel(sample, prediction, top, kind))
+                drawn[kind].append(panel(sample, prediction, kind))
         summary[v] = {
             "outcomes": {k: counts[k] for k in OUTCOMES},
             "by_parts": {n: {k: c[k] for k in OUTCOMES} for n, c in sorted(by_parts.items())},

@@ -59,6 +59,7 @@ def test_perfect_prediction_scores_perfectly(sample):
     s = score_sample(pred, sample)
     assert s.correct and s.ape_abs == 0 and s.ape_euclid == 0 and s.rqe == 0
     assert s.rot_deg == pytest.approx(0, abs=1e-4)
+    assert s.target_found and s.tool_found
     report = summarise([s])
     assert report["ats"] == 1 and report["box_ap50"] == pytest.approx(1.0)
     assert report["ats_t"] == {"0.5": 1.0, "0.7": 1.0, "0.9": 1.0}
@@ -99,7 +100,8 @@ def test_boxes_must_overlap_by_half_to_count(sample):
     box = pred.part_boxes[t]
     w = box[2] - box[0]
     pred.part_boxes[t] = box + np.array([0.6 * w, 0, 0.6 * w, 0])  # IoU 0.25
-    assert not score_sample(pred, sample).correct
+    s = score_sample(pred, sample)
+    assert not s.correct and not s.target_found and s.tool_found
 
 
 def test_match_boxes_is_one_to_one_at_iou_half():

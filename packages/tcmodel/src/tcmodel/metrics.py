@@ -177,6 +177,8 @@ class SampleScore:
     rot_deg: float | None = None
     detections: list[tuple[float, bool]] = field(default_factory=list)
     n_gt: int = 0
+    target_found: bool = False  # both target parts have a detection at IoU >= 0.5
+    tool_found: bool = False  # the tool's box is at IoU >= 0.5
 
 
 def score_sample(pred: Prediction, sample: Sample) -> SampleScore:
@@ -201,6 +203,8 @@ def score_sample(pred: Prediction, sample: Sample) -> SampleScore:
         pred.tool_box[None], np.array([pred.tool_score]), np.array([sample.tool.box])
     )
     out.n_gt = len(gt_boxes) + 1
+    out.target_found = {t0, t1} <= set(match.tolist())
+    out.tool_found = out.detections[-1][1]
 
     # geometry: the predicted pair standing for the target pair, wherever it ranks
     for k, (a, b) in enumerate(pred.pairs):
