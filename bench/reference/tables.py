@@ -13,6 +13,9 @@ import json
 from pathlib import Path
 
 from tcmodel.config import PAPER_NAMES
+from tcmodel.evaluate import number as num
+from tcmodel.evaluate import percent as pct
+from tcrobot.trials import success_cells
 
 # The paper's Table I: ATS, ATS-T(0.5), ATS-T(0.7), ATS-T(0.9) in %, APE (px), RQE, fps
 PAPER_TABLE1 = {
@@ -29,14 +32,6 @@ PAPER_TABLE2 = {
     "tc-grcnn-sr": (8, 6, 7, 6),
 }
 ORDER = ("tc-rcnn-or", "tc-grcnn-or", "tc-rcnn-sr", "tc-grcnn-sr")  # the paper's row order
-
-
-def pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.1f}"
-
-
-def num(x: float | None, digits: int = 2) -> str:
-    return "-" if x is None else f"{x:.{digits}f}"
 
 
 def table1(reports: list[dict], width: int) -> str:
@@ -71,13 +66,6 @@ def table1(reports: list[dict], width: int) -> str:
 def table2(runs: list[dict]) -> str:
     rows = ["| Algorithm | | 3 | 4 | 5 | 6 | Total |", "|" + "---|" * 7]
 
-    def ours(run: dict) -> str:
-        cells = []
-        for n in ("3", "4", "5", "6"):
-            c = run["by_parts"].get(n, {"successes": 0, "trials": 0})
-            cells.append(f"{c['successes']}/{c['trials']}")
-        return " | ".join(cells) + f" | {pct(run['total']['rate'])}%"
-
     by_source = {Path(r["source"]).parent.name: r for r in runs if r["source"] != "oracle"}
     for v in ORDER:
         p = PAPER_TABLE2[v]
@@ -87,10 +75,10 @@ def table2(runs: list[dict]) -> str:
             + f" | {100 * sum(p) / 40:.1f}% |"
         )
         if v in by_source:
-            rows.append(f"| | **ours** (sim) | {ours(by_source[v])} |")
+            rows.append(f"| | **ours** (sim) | {success_cells(by_source[v])} |")
     for r in runs:
         if r["source"] == "oracle":
-            rows.append(f"| oracle (the labels) | ours (sim) | {ours(r)} |")
+            rows.append(f"| oracle (the labels) | ours (sim) | {success_cells(r)} |")
     return "\n".join(rows) + "\n"
 
 

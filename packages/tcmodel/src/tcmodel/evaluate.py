@@ -74,11 +74,12 @@ def evaluate_checkpoint(
     return report
 
 
-def _pct(x: float | None) -> str:
+def percent(x: float | None) -> str:
+    """A fraction as a percentage with one decimal, '-' for none: the tables' cells."""
     return "-" if x is None else f"{100 * x:.1f}"
 
 
-def _num(x: float | None, digits: int = 2) -> str:
+def number(x: float | None, digits: int = 2) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
@@ -92,10 +93,10 @@ def markdown_table(reports: Sequence[dict[str, Any]]) -> str:
     for r in reports:
         t = r["ats_t"]
         rows.append(
-            f"| {PAPER_NAMES.get(r['variant'], r['variant'])} | {_pct(r['ats'])} "
-            f"| {_pct(t['0.5'])} "
-            f"| {_pct(t['0.7'])} | {_pct(t['0.9'])} | {_num(r['ape_px'])} | {_num(r['rqe'])} "
-            f"| {_num(r['fps'], 1)} | {_num(r['ape_euclid_px'])} | {_num(r['rot_deg'], 1)} "
-            f"| {_pct(r['box_ap50'])} | {r['samples']} |"
+            f"| {PAPER_NAMES.get(r['variant'], r['variant'])} | {percent(r['ats'])} "
+            f"| {percent(t['0.5'])} | {percent(t['0.7'])} | {percent(t['0.9'])} "
+            f"| {number(r['ape_px'])} | {number(r['rqe'])} "
+            f"| {number(r['fps'], 1)} | {number(r['ape_euclid_px'])} | {number(r['rot_deg'], 1)} "
+            f"| {percent(r['box_ap50'])} | {r['samples']} |"
         )
     return "\n".join(rows) + "\n"

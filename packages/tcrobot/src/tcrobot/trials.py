@@ -224,13 +224,15 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for s in summaries:
-        cells = [
-            f"{s['by_parts'][n]['successes']}/{s['by_parts'][n]['trials']}" for n in PART_COUNTS
-        ]
-        lines.append(
-            f"| {_label(s['source'])} | {' | '.join(cells)} | {100 * s['total']['rate']:.1f}% |"
-        )
+        lines.append(f"| {_label(s['source'])} | {success_cells(s)} |")
     return "\n".join(lines) + "\n"
+
+
+def success_cells(summary: dict[str, Any]) -> str:
+    """One source's Table II cells: successes/trials for 3, 4, 5 and 6 parts, then the rate."""
+    by_parts = summary["by_parts"]
+    cells = [f"{by_parts[n]['successes']}/{by_parts[n]['trials']}" for n in PART_COUNTS]
+    return " | ".join(cells) + f" | {100 * summary['total']['rate']:.1f}%"
 
 
 def _label(source: str) -> str:
