@@ -100,5 +100,9 @@ def test_jobs_commands(
     assert "404" in capsys.readouterr().err
     assert main(["jobs", "submit", "--n", "3", "--parts", "7-9"]) == 2  # refused locally
     assert "--parts" in capsys.readouterr().err
+    assert main(["jobs", "submit", "--n", "3", "--resolution", "wide"]) == 2  # as tcgen shard
+    assert "--resolution" in capsys.readouterr().err
+    assert main(["jobs", "submit", "--n", "3", "--seed", "-1"]) == 2
+    assert "--seed: must be between 0" in capsys.readouterr().err
     assert main(["jobs", "status", "--url", f"http://127.0.0.1:{_closed_port()}"]) == 1
     assert "cannot reach" in capsys.readouterr().err

@@ -14,9 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ..config import ConfigError
-from .options import add_generator_options, config_from_args
-from .shard import FLAG, UsageError, positive
+from .options import add_generator_options
+from .shard import UsageError, generator_config, job_size
 
 
 def add_parser(subparsers: Any) -> None:
@@ -113,16 +112,8 @@ def _line(s: dict[str, Any]) -> str:
 
 @_guard
 def submit(args: argparse.Namespace) -> int:
-    n = positive("--n", args.n)
-    shard_size = positive("--shard-size", args.shard_size)
-    try:
-        seed = int(args.seed)
-    except ValueError:
-        raise UsageError("--seed", f"{args.seed!r} is not a whole number") from None
-    try:
-        config = config_from_args(args).to_dict()
-    except ConfigError as e:
-        raise UsageError(FLAG.get(e.field, e.field), str(e).split(": ", 1)[-1]) from None
+    n, shard_size, seed = job_size(args)
+    config = generator_config(args).to_dict()
     client = _client(args)
     job = client.submit(n, shard_size=shard_size, seed=seed, config=config)
     print(job["id"])

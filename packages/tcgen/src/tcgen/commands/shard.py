@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ..config import ConfigError
+from ..config import ConfigError, GeneratorConfig
 from .options import add_generator_options, config_from_args
 
 FLAG = {
@@ -65,10 +65,8 @@ def positive(flag: str, value: str) -> int:
     return v
 
 
-def parse_args(args: argparse.Namespace) -> dict[str, Any]:
-    """The job's arguments, or UsageError naming the flag."""
-    from ..jobs import default_workers
-
+def job_size(args: argparse.Namespace) -> tuple[int, int, int]:
+    """--n, --shard-size and --seed of a job (shard, jobs submit), or UsageError naming the flag."""
     n = positive("--n", args.n)
     shard_size = positive("--shard-size", args.shard_size)
     try:
@@ -77,6 +75,24 @@ def parse_args(args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError("--seed", f"{args.seed!r} is not a whole number") from None
     if not 0 <= seed < 2**63:
         raise UsageError("--seed", "must be between 0 and 2**63 - 1")
+    return n, shard_size, seed
+
+
+def generator_config(args: argparse.Namespace) -> GeneratorConfig:
+    """The generator options as a config, or UsageError naming the flag that is wrong."""
+    try:
+        return config_from_args(args)
+    except ConfigError as e:
+        raise UsageError(FLAG.get(e.field, e.field), str(e).split(": ", 1)[-1]) from None
+    except (TypeError, ValueError) as e:
+        raise UsageError("--parts/--resolution", str(e)) from None
+
+
+def parse_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The job's arguments, or UsageError naming the flag."""
+    from ..jobs import default_workers
+
+    n, shard_size, seed = job_size(args)
     if args.backend not in ("local", "ray"):
         raise UsageError("--backend", f"{args.backend!r} is not local or ray")
     if args.backend == "ray":
@@ -90,12 +106,7 @@ def parse_args(args: argparse.Namespace) -> dict[str, Any]:
     workers = auto if args.workers == "auto" else positive("--workers", args.workers)
     if args.meshes is not None and not Path(args.meshes).is_dir():
         raise UsageError("--meshes", f"{args.meshes} is not a directory")
-    try:
-        config = config_from_args(args)
-    except ConfigError as e:
-        raise UsageError(FLAG.get(e.field, e.field), str(e).split(": ", 1)[-1]) from None
-    except (TypeError, ValueError) as e:
-        raise UsageError("--parts/--resolution", str(e)) from None
+    config = generator_config(args)
     return {
         "n": n,
         "shard_size": shard_size,
