@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from tcgen import GeneratorConfig
+from tcgen.framing import IMAGE_MARGIN, closest_distance
 from tcgen.generate import generate_scene
 from tcgen.geometry import apply, invert
+from tcgen.sensing import intrinsics, look_at, random_view
 from tcgen.tools.base import to_arrays
 
 CONFIG = GeneratorConfig(resolution=(320, 240))
@@ -119,9 +121,11 @@ def test_visible_fractions_and_depth(scenes):
         assert s.tool_depth.dtype == np.uint16 and s.tool_depth.shape == (240, 320)
         assert s.parts_mask.dtype == np.uint8
         assert set(np.unique(s.parts_mask)) == {0, *range(1, len(s.parts) + 1)}
-        # the camera is 0.75 to 1.05 m from the table and tilted at most 30 degrees
-        valid = s.parts_depth[s.parts_depth > 0]
-        assert 500 < np.median(valid) < 1300
+        # every object is deeper than the sensor reads from (kinect_v1: 0.4 m), the table
+        # about half a metre away (tcgen.framing)
+        objects = s.parts_depth[(s.parts_depth > 0) & (s.parts_mask > 0)]
+        assert objects.min() >= 1000 * s.framing["near_depth"] - 10  # minus the noise
+        assert 400 < np.median(s.parts_depth[s.parts_depth > 0]) < 900
 
 
 def test_candidate_order_says_nothing(scenes):
@@ -150,3 +154,25 @@ def test_same_seed_and_index_give_the_same_bytes_in_two_processes(scenes):
     for a in s.images().values():
         h.update(a.tobytes())
     assert h.hexdigest() == first
+
+
+def test_the_camera_frames_the_objects_as_close_as_it_may():
+    """At the fitted distance every point is in the image and deep enough; a little closer,
+    one is not (the fit is tight, not just safe)."""
+    rng = np.random.default_rng(3)
+    points = np.concatenate([rng.uniform(-0.15, 0.15, (200, 2)), rng.uniform(0, 0.04, (200, 1))], 1)
+    config = GeneratorConfig(resolution=(320, 240))
+    K = intrinsics(config)
+    target, direction, roll = random_view(rng, np.zeros(2))
+    axes = look_at(target + direction, target, roll)[:3, :3]
+    d = closest_distance(points, target, axes, K, config.size, config.near_depth)
+
+    def seen(distance: float) -> bool:
+        cam = (points - (target + distance * direction)) @ axes
+        u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
+        v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
+        m = IMAGE_MARGIN
+        inside = (u >= m - 1e-9) & (u <= 319 - m + 1e-9) & (v >= m - 1e-9) & (v <= 239 - m + 1e-9)
+        return bool(inside.all() and cam[:, 2].min() >= config.near_depth - 1e-9)
+
+    assert seen(d) and seen(1.3 * d) and not seen(0.98 * d)

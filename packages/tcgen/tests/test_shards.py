@@ -15,7 +15,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from tcgen.config import GeneratorConfig
 from tcgen.jobs import run_job
-from tcgen.sample import Sample
+from tcgen.sample import SCHEMA_VERSION, Sample
 from tcgen.shards import (
     SAMPLE_SCHEMA_NAME,
     TOPICS,
@@ -29,6 +29,7 @@ from tcgen.shards import (
     verify,
     write_shard,
 )
+from tcgen.shards.checks import check_sample
 from tcgen.shards.fake import fake_sample
 from tcgen.shards.validate import inspect
 
@@ -51,7 +52,7 @@ def test_round_trip_field_by_field(tmp_path: Path) -> None:
     with ShardReader(tmp_path / "a.mcap") as r:
         assert len(r) == 5 and r.scene_indices == [3, 4, 5, 6, 7]
         back = list(r)
-        assert r.metadata["seed"] == 0 and r.metadata["schema_version"] == 1
+        assert r.metadata["seed"] == 0 and r.metadata["schema_version"] == SCHEMA_VERSION
         assert r.metadata["config"] == CONFIG.to_dict() and r.metadata["generator"]
         for a, b in zip(ss, back, strict=True):
             assert a.equals(b)
@@ -203,7 +204,7 @@ def test_wrong_schema_version(tmp_path: Path) -> None:
     data = bytearray()
     shard(path, range(1))
     raw = path.read_bytes()
-    key = b"schema_version\x01\x00\x00\x001"  # prefixed-string value "1" in the metadata record
+    key = b"schema_version\x01\x00\x00\x002"  # prefixed-string value "2" in the metadata record
     i = raw.index(key)
     data = bytearray(raw)
     data[i + len(key) - 1] = ord("9")
@@ -237,3 +238,19 @@ def test_real_generator_round_trip(tmp_path: Path) -> None:
     assert all(a.equals(b) for a, b in zip(ss, back, strict=True))
     report = inspect(str(tmp_path / "g.mcap"))
     assert report.ok, report.problems
+
+
+SCHEMA_1 = Path(__file__).parent / "data" / "schema1-64x48.mcap"  # written by tcgen 0.1.0
+
+
+def test_a_schema_1_shard_reads_with_its_symmetry_unknown() -> None:
+    with ShardReader(SCHEMA_1) as r:
+        assert r.metadata["schema_version"] == 1
+        samples = list(r)
+    assert len(samples) == 2
+    for s in samples:
+        assert s.schema_version == 1 and s.framing is None
+        assert s.tool.symmetry is None and all(p.symmetry is None for p in s.parts)
+        assert check_sample(s, r.metadata) == []
+    report = inspect(SCHEMA_1)
+    assert report.ok and any("symmetry is unknown" in w for w in report.warnings)

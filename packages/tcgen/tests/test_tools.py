@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 import trimesh
 from tcgen.geometry import rotation_between
+from tcgen.symmetry import find_symmetry
 from tcgen.tools import FAMILIES, PRIMITIVES, load_mesh_library, primitive_part
-from tcgen.tools.base import X_AXIS, Tool
+from tcgen.tools.base import Tool
 from tcgen.tools.imported import MeshSkippedWarning
 
 SEEDS = range(50)
@@ -103,12 +104,12 @@ def test_construction_cuts_mostly_meet_one_region(name):
     assert np.mean(shares) >= 0.8
 
 
-def test_solids_of_revolution_declare_their_axis():
+def test_solids_of_revolution_are_found_round():
     for name in ("screwdriver", "awl"):
-        axis = FAMILIES[name].make(rng(0)).symmetry_axis
+        axis = find_symmetry(FAMILIES[name].make(rng(0)).solid)["axis"]
         assert axis is not None
-        np.testing.assert_allclose(axis[1], X_AXIS[1])
-    assert FAMILIES["hammer"].make(rng(0)).symmetry_axis is None
+        np.testing.assert_allclose(np.abs(axis), [1.0, 0.0, 0.0], atol=1e-6)
+    assert find_symmetry(FAMILIES["hammer"].make(rng(0)).solid)["axis"] is None
 
 
 def test_same_seed_same_tool():
@@ -130,7 +131,7 @@ def test_primitive_parts_are_watertight_cylinder_parts():
         assert part.source == "distractor"
         assert_watertight(part)
         assert PART_LENGTH[0] <= part.length <= PART_LENGTH[1]
-        assert (part.symmetry_axis is not None) == (shape == "I")
+        assert (find_symmetry(part.solid)["axis"] is not None) == (shape == "I")
     assert shapes == {"I", "T", "L", "X"}
     for shape in "ITLX":
         part = primitive_part(rng(0), shape)

@@ -218,7 +218,7 @@ def test_empty_glob(tmp_path, capsys):
 
 def test_shard_of_another_schema(trained_ckpt, val_dir, tmp_path, capsys):
     raw = next(val_dir.glob("*.mcap")).read_bytes()
-    key = b"schema_version\x01\x00\x00\x001"
+    key = b"schema_version\x01\x00\x00\x002"
     i = raw.index(key) + len(key) - 1
     bad = tmp_path / "v9.mcap"
     bad.write_bytes(raw[:i] + b"9" + raw[i + 1 :])

@@ -104,7 +104,7 @@ def test_empty_glob_is_a_clear_error(tmp_path):
 
 def test_shard_of_another_schema_version_is_a_clear_error(shard_dir, tmp_path):
     raw = (shard_dir / "shard-000000.mcap").read_bytes()
-    key = b"schema_version\x01\x00\x00\x001"
+    key = b"schema_version\x01\x00\x00\x002"
     i = raw.index(key)
     bad = bytearray(raw)
     bad[i + len(key) - 1] = ord("9")

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from tcrobot import PerceptionError, Prediction, make_plan, oracle
-from tcrobot.perception import world_from_camera
 from tcrobot.snapping import MIN_SHARPNESS, snap, snap_error, yaw
 
 SHARP = [2.0, 2.0]
@@ -79,7 +78,7 @@ def test_planner_undoes_a_few_degrees_on_real_samples(scenes):
         labelled = [to_table.T @ p.predicted_rotation @ to_table for p in exact.parts]
         if abs(snap_error(labelled, [p.rectangle.axis for p in exact.parts])) > np.deg2rad(1.0):
             continue
-        up = world_from_camera(s.camera)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        up = s.camera.world_from_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
         slot = {k: i for i, k in enumerate(right.pair)}
         offsets = {exact.parts[0].index: 2.0, exact.parts[1].index: -2.0}
         q = [

@@ -11,15 +11,31 @@ from dataclasses import dataclass
 from typing import Any
 
 CAMERA_PRESETS: dict[str, dict[str, float]] = {
-    # fx, fy, cx, cy at the sensor's native depth resolution
-    "kinect_v1": {"width": 640, "height": 480, "fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5},
-    "kinect_v2": {"width": 512, "height": 424, "fx": 365.5, "fy": 365.5, "cx": 255.5, "cy": 211.5},
-    "realsense": {"width": 848, "height": 480, "fx": 424.0, "fy": 424.0, "cx": 423.5, "cy": 239.5},
-}
+    # fx, fy, cx, cy at the sensor's native depth resolution; `near`: the closest depth it reads
+    # (metres): Kinect v1 in near mode 0.4, Kinect v2 0.5, RealSense D435 at 848x480 0.28
+    "kinect_v1": {
+        "width": 640, "height": 480, "fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5,
+        "near": 0.4,
+    },
+    "kinect_v2": {
+        "width": 512, "height": 424, "fx": 365.5, "fy": 365.5, "cx": 255.5, "cy": 211.5,
+        "near": 0.5,
+    },
+    "realsense": {
+        "width": 848, "height": 480, "fx": 424.0, "fy": 424.0, "cx": 423.5, "cy": 239.5,
+        "near": 0.28,
+    },
+}  # fmt: skip
+FAR_DISTANCE = 1.2  # metres: the farthest camera the default framing allows
+DEFAULT_SCATTER = 0.16  # metres around the table centre where the parts are dropped
 NOISE_MODELS = ("none", "gaussian", "kinect")
 RENDERERS = ("egl", "pybullet")
 MIN_PARTS, MAX_PARTS = 2, 6
 MIN_SIDE, MAX_SIDE = 32, 4096
+MAX_CAMERA_DISTANCE = 2.0  # metres; past this the 1 m table is a few dozen pixels
+MAX_TILT_DEG = 30.0  # the camera's axis from straight down
+MAX_SLACK = 3.0
+MIN_SCATTER, MAX_SCATTER = 0.0, 0.4  # the table is 1 m across
 
 
 class ConfigError(ValueError):
@@ -42,6 +58,14 @@ class GeneratorConfig:
     # perfect build scores less would be a label no robot could ever satisfy
     min_fitness: float = 0.5
     renderer: str = "egl"
+    # metres from the camera to the table point it looks at; None: from the sensor's `near` to
+    # FAR_DISTANCE. Within it the camera stands `frame_slack` times the closest distance that
+    # keeps every object of both scenes in view and deeper than `near` (tcgen.framing)
+    camera_distance: tuple[float, float] | None = None
+    frame_slack: tuple[float, float] = (1.0, 1.05)
+    scatter: float = DEFAULT_SCATTER
+    # a turn is a symmetry of an object when its volumetric self-IoU reaches this
+    symmetry_iou: float = 0.95
 
     def __post_init__(self) -> None:
         lo, hi = self.parts
@@ -69,6 +93,23 @@ class GeneratorConfig:
             raise ConfigError("margin", f"{self.margin} is outside [0, 1)")
         if not 0.0 <= self.min_fitness < 1.0:
             raise ConfigError("min_fitness", f"{self.min_fitness} is outside [0, 1)")
+        lo, hi = self.distance_range
+        near = self.near_depth
+        if not near <= lo <= hi <= MAX_CAMERA_DISTANCE:
+            raise ConfigError(
+                "camera_distance",
+                f"{lo}-{hi} m is not a range within {near}-{MAX_CAMERA_DISTANCE} m "
+                f"({self.camera} reads from {near} m)",
+            )
+        s_lo, s_hi = self.frame_slack
+        if not 1.0 <= s_lo <= s_hi <= MAX_SLACK:
+            raise ConfigError("frame_slack", f"{s_lo}-{s_hi} is not a range within 1-{MAX_SLACK}")
+        if not MIN_SCATTER <= self.scatter <= MAX_SCATTER:
+            raise ConfigError(
+                "scatter", f"{self.scatter} m is outside {MIN_SCATTER}-{MAX_SCATTER} m"
+            )
+        if not 0.5 <= self.symmetry_iou < 1.0:
+            raise ConfigError("symmetry_iou", f"{self.symmetry_iou} is outside [0.5, 1)")
 
     @property
     def size(self) -> tuple[int, int]:
@@ -76,11 +117,33 @@ class GeneratorConfig:
         preset = CAMERA_PRESETS[self.camera]
         return self.resolution or (int(preset["width"]), int(preset["height"]))
 
+    @property
+    def near_depth(self) -> float:
+        """The closest depth the sensor reads, metres."""
+        return CAMERA_PRESETS[self.camera]["near"]
+
+    @property
+    def distance_range(self) -> tuple[float, float]:
+        """`camera_distance`, or the default range for this sensor."""
+        return self.camera_distance or (self.near_depth, FAR_DISTANCE)
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["parts"] = list(self.parts)
         d["resolution"] = list(self.resolution) if self.resolution else None
+        d["camera_distance"] = list(self.camera_distance) if self.camera_distance else None
+        d["frame_slack"] = list(self.frame_slack)
         return d
+
+    def framing(self) -> dict[str, Any]:
+        """The ranges a sample's camera and parts were drawn from, as its labels record them."""
+        return {
+            "camera_distance": list(self.distance_range),
+            "frame_slack": list(self.frame_slack),
+            "near_depth": self.near_depth,
+            "max_tilt_deg": MAX_TILT_DEG,
+            "scatter": self.scatter,
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> GeneratorConfig:
@@ -92,15 +155,21 @@ class GeneratorConfig:
                     key, f"unknown config key; known keys: {', '.join(sorted(known))}"
                 )
         kw = dict(d)
-        try:
-            if "parts" in kw:
-                kw["parts"] = parse_parts(kw["parts"])
-            if kw.get("resolution") is not None:
-                kw["resolution"] = parse_resolution(kw["resolution"])
-        except (TypeError, ValueError) as e:
-            if isinstance(e, ConfigError):
+        parsers = {
+            "parts": parse_parts,
+            "resolution": parse_resolution,
+            "camera_distance": parse_range,
+            "frame_slack": parse_range,
+        }
+        for key, parse in parsers.items():
+            if key not in kw or (key in ("resolution", "camera_distance") and kw[key] is None):
+                continue
+            try:
+                kw[key] = parse(kw[key])
+            except ConfigError:
                 raise
-            raise ConfigError(next(k for k in ("parts", "resolution") if k in kw), str(e)) from e
+            except (TypeError, ValueError) as e:
+                raise ConfigError(key, str(e)) from e
         return cls(**kw)
 
 
@@ -116,6 +185,18 @@ def parse_parts(value: Any) -> tuple[int, int]:
         return value, value
     lo, hi = value
     return int(lo), int(hi)
+
+
+def parse_range(value: Any) -> tuple[float, float]:
+    """'0.5-0.65', '0.5' or [0.5, 0.65] -> (0.5, 0.65)."""
+    if isinstance(value, str):
+        lo, _, hi = value.partition("-")
+        try:
+            return float(lo), float(hi or lo)
+        except ValueError:
+            raise ValueError(f"{value!r} is not a range like 0.5-0.65") from None
+    lo, hi = value
+    return float(lo), float(hi)
 
 
 def parse_resolution(value: Any) -> tuple[int, int]:

@@ -50,13 +50,6 @@ class Candidate:
     solid: m3d.Manifold
     pieces: list[np.ndarray]
     roles: list[tuple[int, int]] = field(default_factory=list)  # (construction, role)
-    symmetry_axis: np.ndarray | None = None  # unit axis through the part's origin
-
-    @property
-    def symmetry(self) -> dict | None:
-        if self.symmetry_axis is None:
-            return None
-        return {"type": "axial", "axis": [float(a) for a in self.symmetry_axis]}
 
 
 @dataclass
@@ -179,19 +172,7 @@ def role_part(
     """One half of a cut, moved so its attach point is the origin, scaled about it."""
     solid = cut.halves[role].translate(tuple(-cut.joint)).scale((scale, scale, scale))
     pieces = [(p - cut.joint) * scale for p in cut.pieces[role]]
-    return Candidate(
-        tool.family, source, solid, pieces, [(construction, role)], _part_symmetry(tool, cut)
-    )
-
-
-def _part_symmetry(tool: Tool, cut: Cut) -> np.ndarray | None:
-    """A solid of revolution cut square to its axis, through the axis, stays one."""
-    if tool.symmetry_axis is None:
-        return None
-    point, axis = tool.symmetry_axis
-    square = abs(abs(float(axis @ cut.normal)) - 1.0) < 1e-9
-    on_axis = np.linalg.norm(np.cross(cut.joint - point, axis)) < 1e-6
-    return np.asarray(axis, dtype=np.float64) if square and on_axis else None
+    return Candidate(tool.family, source, solid, pieces, [(construction, role)])
 
 
 def rescaled(part: Candidate, factor: float) -> Candidate:
@@ -202,7 +183,6 @@ def rescaled(part: Candidate, factor: float) -> Candidate:
         part.solid.scale((factor, factor, factor)),
         [p * factor for p in part.pieces],
         list(part.roles),
-        part.symmetry_axis,
     )
 
 
@@ -210,18 +190,8 @@ def free_part(tool: Tool, source: str) -> Candidate:
     """A whole solid as a part that fills no role, origin at its centre of mass."""
     vertices, faces = to_arrays(tool.solid)
     com = _centre_of_mass(vertices, faces)
-    axis = None
-    if tool.symmetry_axis is not None:
-        point, direction = tool.symmetry_axis
-        if np.linalg.norm(np.cross(com - point, direction)) < 1e-6:
-            axis = np.asarray(direction, dtype=np.float64)
     return Candidate(
-        tool.family,
-        source,
-        tool.solid.translate(tuple(-com)),
-        [p - com for p in tool.pieces],
-        [],
-        axis,
+        tool.family, source, tool.solid.translate(tuple(-com)), [p - com for p in tool.pieces]
     )
 
 

@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from .config import GeneratorConfig
 from .construct import Table, centre_of_mass
+from .framing import frame_scenes
 from .geometry import apply, canonical_quat, invert, pose_of
 from .library import tool_library
 from .physics import Body, simulator
@@ -30,22 +31,19 @@ from .sensing import (
     camera_from_config,
     intrinsics,
     make_renderer,
-    random_camera_pose,
     to_millimetres,
 )
 from .sensing.noise import noise_parameters
 from .sensing.render import background_meshes
+from .symmetry import find_symmetry
 from .table import draw_table
 from .tools.base import to_arrays
 from .version import __version__
 
 MAX_ATTEMPTS = 50
-CAMERA_TRIES = 30
-TOOL_SPREAD = 0.08  # metres around the table centre where the tool is dropped
-PARTS_SPREAD = 0.22
+TOOL_SPREAD = 0.04  # metres around the table centre where the tool is dropped
 MIN_VISIBLE = 0.1  # every object: enough of it shows to have a box
 MIN_TARGET_VISIBLE = 0.5  # the tool and the target pair's parts
-IMAGE_MARGIN = 2  # pixels every object keeps from the image border
 GENERATOR = f"tcgen {__version__}"
 
 Stages = dict[str, float]
@@ -137,19 +135,16 @@ def _stage(
     sim = simulator()
     with _timed(stages, "physics"):
         tool_poses = sim.settle([tool_obj.body], rng, TOOL_SPREAD)
-        part_poses = sim.settle([o.body for o in part_objs], rng, PARTS_SPREAD)
+        part_poses = sim.settle([o.body for o in part_objs], rng, config.scatter)
     if tool_poses is None or part_poses is None:
         return None
 
     K = intrinsics(config)
     width, height = config.size
     with _timed(stages, "render"):
-        world_cam = _camera_seeing(
-            rng,
-            K,
-            width,
-            height,
-            [(tool_obj, tool_poses[0]), *zip(part_objs, part_poses, strict=True)],
+        placed = [(tool_obj, tool_poses[0]), *zip(part_objs, part_poses, strict=True)]
+        world_cam = frame_scenes(
+            rng, config, K, np.concatenate([apply(T, o.vertices) for o, T in placed])
         )
         if world_cam is None:
             return None
@@ -186,6 +181,10 @@ def _stage(
         tool_depth = to_millimetres(apply_noise(tool_view.depth, noise, rng))
         parts_depth = to_millimetres(apply_noise(parts_view.depth, noise, rng))
 
+    with _timed(stages, "symmetry"):
+        tool_symmetry = find_symmetry(table.tool.solid, config.symmetry_iou)
+        part_symmetries = [find_symmetry(c.solid, config.symmetry_iou) for c in table.candidates]
+
     camera = camera_from_config(config, world_cam)
     joint = table.joints[table.construction_of(*table.target)]
     attach_tool = apply(tool_cam, joint[None])[0]
@@ -198,6 +197,7 @@ def _stage(
         visible_fraction=tool_visible[1],
         attach_xyz=_floats(attach_tool),
         attach_uv=_floats(camera.project(attach_tool)[0]),
+        symmetry=tool_symmetry,
     )
     parts = [
         PartLabel(
@@ -208,9 +208,11 @@ def _stage(
             mask_id=k + 1,
             pose=_pose(T),
             visible_fraction=parts_visible[k + 1],
-            symmetry=c.symmetry,
+            symmetry=symmetry,
         )
-        for k, (c, T) in enumerate(zip(table.candidates, parts_cam, strict=True))
+        for k, (c, T, symmetry) in enumerate(
+            zip(table.candidates, parts_cam, part_symmetries, strict=True)
+        )
     ]
     pairs = [
         _pair_label(table, i, j, tool_cam, parts_cam, camera)
@@ -229,6 +231,7 @@ def _stage(
         parts_depth=parts_depth,
         parts_mask=parts_view.mask,
         generator=GENERATOR,
+        framing=config.framing(),
     )
     return Scene(sample, table, world_cam, tool_poses[0], part_poses)
 
@@ -254,28 +257,6 @@ def _pair_label(table: Table, i: int, j: int, tool_cam, parts_cam, camera) -> Pa
 
 def _quat(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R).as_quat()
-
-
-def _camera_seeing(rng, K, width, height, objects: list[tuple[_Object, np.ndarray]]):
-    """A random camera pose from which every object of both scenes is fully in the image."""
-    for _ in range(CAMERA_TRIES):
-        world_cam = random_camera_pose(rng)
-        cam_world = invert(world_cam)
-        if all(_in_view(apply(cam_world @ T, o.vertices), K, width, height) for o, T in objects):
-            return world_cam
-    return None
-
-
-def _in_view(points: np.ndarray, K: np.ndarray, width: int, height: int) -> bool:
-    z = points[:, 2]
-    if z.min() <= 0.05:
-        return False
-    u = K[0, 0] * points[:, 0] / z + K[0, 2]
-    v = K[1, 1] * points[:, 1] / z + K[1, 2]
-    m = IMAGE_MARGIN
-    return bool(
-        u.min() >= m and v.min() >= m and u.max() <= width - 1 - m and v.max() <= height - 1 - m
-    )
 
 
 def _mesh(obj: _Object, cam_obj: np.ndarray, mask_id: int) -> Mesh:

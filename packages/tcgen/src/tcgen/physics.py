@@ -33,6 +33,7 @@ ANGULAR_DAMPING = 0.3
 DENSITY = 600.0  # kg/m^3, about wood
 DROP_CLEARANCE = 0.005
 DROP_HEIGHT = 0.04  # extra random height of an object's lowest point above the table
+PLACE_TRIES = 100  # random drop positions tried before the spread widens
 SOLVER_ITERATIONS = 10  # pybullet's 50 buys nothing for objects coming to rest
 
 
@@ -161,10 +162,12 @@ def random_orientation(rng: np.random.Generator) -> np.ndarray:
 
 
 def _drop_poses(bodies: list[Body], rng: np.random.Generator, spread: float):
-    """Random start poses, lowest point just above the table, bounding spheres apart.
+    """Random start poses, lowest point just above the table, side by side: bounding spheres
+    apart in plan view, within `spread` of the table centre, which widens a tenth at a time
+    for a body that finds no free place.
 
-    Starting low keeps the fall (and so the simulated time to rest) short; starting apart
-    avoids explosive overlaps.
+    Starting low keeps the fall (and so the simulated time to rest) short; starting side by side
+    avoids explosive overlaps and leaves the parts lying apart, as on a table a robot picks from.
     """
     placed: list[tuple[np.ndarray, float]] = []
     for body in bodies:
@@ -172,15 +175,21 @@ def _drop_poses(bodies: list[Body], rng: np.random.Generator, spread: float):
         orientation = random_orientation(rng)
         R = np.asarray(pb.getMatrixFromQuaternion(orientation.tolist())).reshape(3, 3)
         lowest = min(float((R @ (p - body.centre_of_mass).T)[2].min()) for p in body.pieces)
-        for _ in range(100):
-            xy = rng.uniform(-spread, spread, size=2)
-            z = DROP_CLEARANCE - lowest + rng.uniform(0, DROP_HEIGHT)
-            centre = np.array([xy[0], xy[1], z])
-            if all(np.linalg.norm(centre - c) > r + rc for c, rc in placed):
+        z = DROP_CLEARANCE - lowest + rng.uniform(0, DROP_HEIGHT)
+        reach = spread
+        while True:
+            xy = next(
+                (
+                    xy
+                    for xy in rng.uniform(-reach, reach, size=(PLACE_TRIES, 2))
+                    if all(np.linalg.norm(xy - c[:2]) > r + rc for c, rc in placed)
+                ),
+                None,
+            )
+            if xy is not None:
                 break
-        else:  # crowded: start above everything placed so far
-            top = max(c[2] + rc for c, rc in placed)
-            centre = np.array([xy[0], xy[1], top + r + DROP_CLEARANCE])
+            reach *= 1.1
+        centre = np.array([xy[0], xy[1], z])
         placed.append((centre, r))
         yield centre, orientation
 

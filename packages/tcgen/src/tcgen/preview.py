@@ -17,14 +17,8 @@ AXIS_LENGTH = 0.05  # metres, the drawn rotation axis
 
 def heights(depth_mm: np.ndarray, camera: Camera) -> np.ndarray:
     """Height of every pixel's surface above the table top (world z), in metres."""
-    h, w = depth_mm.shape
-    K = camera.intrinsics
-    R = Rotation.from_quat(camera.pose_world.orientation).as_matrix()
-    z = depth_mm.astype(np.float32) / 1000.0
-    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    x = (u - K[0, 2]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    return R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + camera.pose_world.position[2]
+    T = camera.world_from_camera
+    return camera.points(depth_mm) @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
 
 
 def colourise(depth_mm: np.ndarray, camera: Camera, top: float) -> np.ndarray:

@@ -8,44 +8,27 @@ uint16, 0 = no reading; masks as uint8 instance ids, 0 = background).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+from .camera import Camera, Pose, Quat, Vec3, depth_m
 
-Vec3 = list[float]
-Quat = list[float]
-
-
-@dataclass
-class Pose:
-    """Rigid pose: position in metres, orientation as a unit (x, y, z, w) quaternion."""
-
-    position: Vec3
-    orientation: Quat
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # version 1: symmetry unknown (None), framed by tcgen 0.1's camera
 
 
-@dataclass
-class Camera:
-    """Pinhole depth camera shared by both scenes of a sample."""
+class Symmetry(TypedDict):
+    """Every proper rotation that maps an object onto itself, in the object's own frame.
 
-    width: int
-    height: int
-    K: list[float]  # row-major 3x3: fx, 0, cx, 0, fy, cy, 0, 0, 1
-    pose_world: Pose  # camera-to-world, OpenCV camera axes (x right, y down, z forward)
+    `axis`: any turn about this axis through `center` maps it onto itself; `turns`: the other
+    rotations about `center` that do, as (x, y, z, w) quaternions (with an axis, each turn stands
+    for itself composed with any turn about the axis). Found by `tcgen.symmetry`.
+    """
 
-    @property
-    def intrinsics(self) -> np.ndarray:
-        return np.asarray(self.K, dtype=np.float64).reshape(3, 3)
-
-    def project(self, points_cam: np.ndarray) -> np.ndarray:
-        """Pixel (u, v) of (N, 3) camera-frame points, origin at the top-left pixel's centre."""
-        p = np.atleast_2d(np.asarray(points_cam, dtype=np.float64))
-        K = self.intrinsics
-        return np.stack(
-            [K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2], K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]], axis=1
-        )
+    center: Vec3
+    axis: Vec3 | None
+    turns: list[Quat]
 
 
 @dataclass
@@ -60,6 +43,7 @@ class ToolLabel:
     visible_fraction: float
     attach_xyz: Vec3  # camera frame
     attach_uv: list[float]
+    symmetry: Symmetry | None = None  # in the tool's own frame; None: unknown (schema 1)
 
 
 @dataclass
@@ -73,7 +57,7 @@ class PartLabel:
     mask_id: int
     pose: Pose  # in the camera frame
     visible_fraction: float
-    symmetry: dict[str, Any] | None  # {"type": "axial", "axis": [x, y, z]} in the part's frame
+    symmetry: Symmetry | None = None  # in the part's own frame; None: unknown (schema 1)
 
 
 @dataclass
@@ -105,6 +89,7 @@ class Sample:
     parts_mask: np.ndarray = field(repr=False)
     generator: str = ""
     schema_version: int = SCHEMA_VERSION
+    framing: dict[str, Any] | None = None  # the config's framing ranges; None: schema 1
 
     @property
     def target(self) -> PairLabel:
@@ -121,11 +106,11 @@ class Sample:
 
     @property
     def tool_depth_m(self) -> np.ndarray:
-        return self.tool_depth.astype(np.float32) / 1000.0
+        return depth_m(self.tool_depth)
 
     @property
     def parts_depth_m(self) -> np.ndarray:
-        return self.parts_depth.astype(np.float32) / 1000.0
+        return depth_m(self.parts_depth)
 
     def labels(self) -> dict[str, Any]:
         """The `/sample` message body: every label, in the field order of DESIGN.md."""
@@ -135,6 +120,7 @@ class Sample:
             "job_seed": self.job_seed,
             "scene_index": self.scene_index,
             "camera": asdict(self.camera),
+            **({"framing": dict(self.framing)} if self.framing is not None else {}),
             "noise": dict(self.noise),
             "tool": asdict(self.tool),
             "parts": [asdict(p) for p in self.parts],
@@ -143,14 +129,22 @@ class Sample:
 
     @classmethod
     def from_labels(cls, labels: dict[str, Any], **images: np.ndarray) -> Sample:
-        """Inverse of `labels()`; the four images are passed by name."""
-        if labels.get("schema_version") != SCHEMA_VERSION:
+        """Inverse of `labels()`; the four images are passed by name.
+
+        A schema 1 sample reads with every symmetry None (unknown: version 1 knew only whole
+        solids of revolution, about an axis through a point it did not record) and no framing.
+        """
+        version = labels.get("schema_version")
+        if version not in READABLE_VERSIONS:
             raise ValueError(
-                f"sample schema_version {labels.get('schema_version')!r} is not supported "
-                f"(this tcgen reads version {SCHEMA_VERSION})"
+                f"sample schema_version {version!r} is not supported "
+                f"(this tcgen reads versions {', '.join(map(str, READABLE_VERSIONS))})"
             )
         cam = labels["camera"]
         tool = labels["tool"]
+        parts = labels["parts"]
+        if version == 1:
+            parts = [{**p, "symmetry": None} for p in parts]
         return cls(
             schema_version=labels["schema_version"],
             generator=labels["generator"],
@@ -163,8 +157,9 @@ class Sample:
                 pose_world=Pose(**cam["pose_world"]),
             ),
             noise=dict(labels["noise"]),
+            framing=labels.get("framing"),
             tool=ToolLabel(**{**tool, "pose": Pose(**tool["pose"])}),
-            parts=[PartLabel(**{**p, "pose": Pose(**p["pose"])}) for p in labels["parts"]],
+            parts=[PartLabel(**{**p, "pose": Pose(**p["pose"])}) for p in parts],
             pairs=[PairLabel(**p) for p in labels["pairs"]],
             **images,
         )

@@ -205,6 +205,4 @@ def free_part_from(part: Candidate) -> Candidate:
         part.source,
         part.solid.translate(tuple(-com)),
         [p - com for p in part.pieces],
-        [],
-        part.symmetry_axis,
     )

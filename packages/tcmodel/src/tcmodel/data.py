@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from tcgen import Sample
-from tcgen.sample import SCHEMA_VERSION
+from tcgen.sample import READABLE_VERSIONS, SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
 
 from .model.transform import prepare_depth, scale_boxes, scale_points
@@ -289,11 +289,11 @@ class ShardDataset(IterableDataset):
         self.scenes = [list(r.scene_indices) for r in readers]
         self.metadata = [dict(r.metadata) for r in readers]
         for p, m in zip(self.paths, self.metadata, strict=True):
-            version = str(m.get("schema_version", SCHEMA_VERSION))
-            if version != str(SCHEMA_VERSION):
+            version = int(m.get("schema_version", SCHEMA_VERSION))
+            if version not in READABLE_VERSIONS:
                 raise DataError(
-                    f"shard {p} has schema_version {version}; "
-                    f"tcmodel reads version {SCHEMA_VERSION}"
+                    f"shard {p} has schema_version {version}; tcmodel reads versions "
+                    f"{', '.join(map(str, READABLE_VERSIONS))}"
                 )
         self.input_size = tuple(input_size)
         self.depth_scale = depth_scale

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 from tcgen import Camera, Pose, Sample
+from tcgen.camera import depth_m
 
 from .checkpoint import build_model, read_checkpoint
 from .config import ModelConfig
@@ -42,15 +43,8 @@ def to_native(out: dict[str, Any], scale: tuple[float, float]) -> Prediction:
     )
 
 
-def backproject(depth_m: np.ndarray, uv: np.ndarray, camera: Camera) -> list[float] | None:
-    """Camera-frame point at pixel uv, its depth read at the nearest pixel; None on a hole."""
-    h, w = depth_m.shape
-    u, v = round(float(uv[0])), round(float(uv[1]))
-    if not (0 <= u < w and 0 <= v < h) or depth_m[v, u] <= 0:
-        return None
-    z = float(depth_m[v, u])
-    K = camera.intrinsics
-    return [(uv[0] - K[0, 2]) * z / K[0, 0], (uv[1] - K[1, 2]) * z / K[1, 1], z]
+def _listed(point: np.ndarray | None) -> list[float] | None:
+    return None if point is None else [float(c) for c in point]
 
 
 @dataclass
@@ -73,7 +67,7 @@ class Result:
             }
             if self.camera is not None:
                 item["attach_xyz"] = [
-                    backproject(self.parts_depth_m, p.attach_uv[k][m], self.camera)
+                    _listed(self.camera.backproject(p.attach_uv[k][m], self.parts_depth_m))
                     for m in range(2)
                 ]
             out.append(item)
@@ -89,13 +83,6 @@ class Result:
             ],
             "pairs": self.ranked(),
         }
-
-
-def _metres(depth: np.ndarray) -> np.ndarray:
-    depth = np.asarray(depth)
-    return (
-        depth.astype(np.float32) / 1000.0 if depth.dtype == np.uint16 else depth.astype(np.float32)
-    )
 
 
 class Predictor:
@@ -118,7 +105,7 @@ class Predictor:
         if isinstance(camera, dict):
             pose = camera.get("pose_world") or {"position": [0, 0, 0], "orientation": [0, 0, 0, 1]}
             camera = Camera(camera["width"], camera["height"], list(camera["K"]), Pose(**pose))
-        tool_d, parts_d = _metres(tool_depth), _metres(parts_depth)
+        tool_d, parts_d = depth_m(tool_depth), depth_m(parts_depth)
         tool, scale = prepare_depth(tool_d, self.cfg.input_size, self.cfg.depth_scale)
         parts, _ = prepare_depth(parts_d, self.cfg.input_size, self.cfg.depth_scale)
         out = self.model(tool[None].to(self.device), parts[None].to(self.device))

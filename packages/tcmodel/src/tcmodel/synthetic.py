@@ -11,6 +11,14 @@ import math
 
 import numpy as np
 from tcgen import Camera, PairLabel, PartLabel, Pose, Sample, ToolLabel
+from tcgen.sample import SCHEMA_VERSION
+
+# every part is a box about its pose: its three half turns map it onto itself
+BLOCK_SYMMETRY = {
+    "center": [0.0, 0.0, 0.0],
+    "axis": None,
+    "turns": [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+}
 
 
 def _quat_z(angle: float) -> list[float]:
@@ -117,7 +125,7 @@ def make_sample(
                 mask_id=slot + 1,
                 pose=Pose(centre, _quat_z(angle)),
                 visible_fraction=1.0,
-                symmetry={"type": "axial", "axis": [1.0, 0.0, 0.0]} if role == "handle" else None,
+                symmetry=BLOCK_SYMMETRY,
             )
         )
     roles = {int(np.where(order == k)[0][0]): specs[k][3] for k in range(n)}
@@ -171,7 +179,11 @@ class MemoryReader:
     def __init__(self, samples: list[Sample], metadata: dict | None = None) -> None:
         self._by_index = {s.scene_index: s for s in samples}
         self.scene_indices = [s.scene_index for s in samples]
-        self.metadata = metadata or {"schema_version": 1, "config": {}, "seed": samples[0].job_seed}
+        self.metadata = metadata or {
+            "schema_version": SCHEMA_VERSION,
+            "config": {},
+            "seed": samples[0].job_seed,
+        }
 
     def __len__(self) -> int:
         return len(self.scene_indices)

@@ -16,7 +16,6 @@ import numpy as np
 from tcgen import Camera
 from tcgen.preview import colourise
 
-from .perception import world_from_camera
 from .plan import Plan, table_to_world
 
 GREEN = (60, 200, 60)
@@ -29,9 +28,7 @@ MIN_WIDTH = 640  # px: smaller depth images are drawn magnified, so lines and te
 
 def _project(camera: Camera, world: np.ndarray, scale: int) -> np.ndarray:
     """Pixels of (N, 3) world points in the picture, `scale` times the depth image's size."""
-    T = np.linalg.inv(world_from_camera(camera))
-    cam = world @ T[:3, :3].T + T[:3, 3]
-    return (camera.project(cam) + 0.5) * scale - 0.5
+    return (camera.project(camera.to_camera(world)) + 0.5) * scale - 0.5
 
 
 def _int(points: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 from tcgen import Camera, Pose
+from tcgen.camera import depth_m
 
 
 class InputError(ValueError):
@@ -92,7 +93,7 @@ def load_depth(path: str | Path, camera: Camera) -> np.ndarray:
                 f"{path}: a PNG depth must be single-channel 16-bit millimetres, "
                 f"not {raw.dtype} with {1 if raw.ndim == 2 else raw.shape[2]} channel(s)"
             )
-        depth = raw.astype(np.float32) / 1000.0
+        depth = depth_m(raw)
     else:
         raise InputError(f"{path}: depth must be a 16-bit .png (mm) or a .npy (m)")
     return check_depth(depth, camera, str(path))

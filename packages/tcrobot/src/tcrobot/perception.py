@@ -9,11 +9,9 @@ world frame; `View.world_from_table` maps it there for the plan's output.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 from tcgen import Camera
 
 RANSAC_SAMPLES = 1500  # pixels drawn for the plane fit
@@ -162,29 +160,6 @@ def _fill_box(pieces: list[int], stats: np.ndarray, box: np.ndarray) -> tuple[li
     return keep, score
 
 
-def world_from_camera(camera: Camera) -> np.ndarray:
-    """The camera label's pose as a 4x4 world-from-camera transform."""
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(camera.pose_world.orientation).as_matrix()
-    T[:3, 3] = camera.pose_world.position
-    return T
-
-
-@lru_cache(maxsize=4)
-def _rays(fx: float, fy: float, cx: float, cy: float, w: int, h: int) -> np.ndarray:
-    """(H, W, 3) float32 rays (x/z, y/z, 1): a pixel's camera point is its ray times its depth."""
-    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
-
-
-def rays(camera: Camera) -> np.ndarray:
-    """The camera's pixel rays, (H, W, 3)."""
-    K = camera.intrinsics
-    return _rays(
-        float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), camera.width, camera.height
-    )
-
-
 def _refine(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares plane through points: the smallest singular vector of their spread."""
     centre = points.mean(axis=0)
@@ -206,8 +181,8 @@ def fit_table(depth: np.ndarray, valid: np.ndarray, camera: Camera) -> tuple[np.
     rng = np.random.default_rng(0)
     drawn = rng.integers(0, valid.size, size=4 * RANSAC_SAMPLES)
     drawn = drawn[valid.ravel()[drawn]][:RANSAC_SAMPLES]
-    subset = rays(camera).reshape(-1, 3)[drawn] * depth.ravel()[drawn, None].astype(np.float64)
-    prior = world_from_camera(camera)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    subset = camera.rays().reshape(-1, 3)[drawn] * depth.ravel()[drawn, None].astype(np.float64)
+    prior = camera.world_from_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     a, b, c = (subset[rng.integers(0, len(subset), size=RANSAC_TRIES)] for _ in range(3))
     normals = np.cross(b - a, c - a)
     length = np.linalg.norm(normals, axis=1)
@@ -259,12 +234,12 @@ def perceive(depth: np.ndarray, camera: Camera, table: View | None = None) -> Vi
     valid = depth > 0
     if table is None:
         n, d = fit_table(depth, valid, camera)
-        world_table = _table_frame(n, d, world_from_camera(camera))
-        table_cam = np.linalg.inv(world_table) @ world_from_camera(camera)
+        world_table = _table_frame(n, d, camera.world_from_camera)
+        table_cam = np.linalg.inv(world_table) @ camera.world_from_camera
     else:
         world_table, table_cam = table.world_from_table, table.table_from_camera
     # cv2.transform: one pass in C++, where numpy's matmul on (N, 3) waits for BLAS threads
-    table_points = cv2.transform(rays(camera) * depth[..., None], table_cam[:3].astype(np.float32))
+    table_points = cv2.transform(camera.points(depth), table_cam[:3].astype(np.float32))
     height = np.where(valid, table_points[..., 2], 0).astype(np.float32)
     smoothed = cv2.medianBlur(height, 3)
     if table is None:

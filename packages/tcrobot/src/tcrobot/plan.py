@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 from tcgen import Camera
+from tcgen.camera import depth_m
 from tcgen.geometry import canonical_quat
 
 from .grasp import Grasp, Gripper, Rectangle, min_area_rect, plan_grasp
@@ -161,8 +162,7 @@ def _attach_from_pixel(view: View, mask: np.ndarray, uv: np.ndarray) -> np.ndarr
     d2 = (cols - uv[0]) ** 2 + (rows - uv[1]) ** 2
     near = d2 <= max(ATTACH_RADIUS_PX**2, d2.min())
     height = float(np.percentile(view.height[rows[near], cols[near]], 90))
-    K = view.camera.intrinsics
-    ray_cam = np.array([(uv[0] - K[0, 2]) / K[0, 0], (uv[1] - K[1, 2]) / K[1, 1], 1.0])
+    ray_cam = view.camera.ray(uv)[0]
     T = view.table_from_camera.astype(np.float64)
     origin, ray = T[:3, 3], T[:3, :3] @ ray_cam
     t = (0.5 * height - origin[2]) / ray[2]
@@ -300,7 +300,7 @@ def make_plan(
     from parallel or perpendicular the rotated rectangles may be and still snap (0: never).
     """
     gripper = gripper or Gripper()
-    view = perceive(_metres(parts_depth), camera)
+    view = perceive(depth_m(parts_depth), camera)
     perceived = [_perceive_part(view, prediction, slot, gripper) for slot in (0, 1)]
     # the larger part is the base that stays; the smaller one is brought to it
     perceived.sort(key=lambda pm: -pm[0].rect.length * pm[0].rect.width)
@@ -372,7 +372,7 @@ def _reference_footprint(
     """The reference tool's outline on the table, from the tool depth; None without one."""
     if tool_depth is None:
         return None
-    view = perceive(_metres(tool_depth), parts.camera, parts)
+    view = perceive(depth_m(tool_depth), parts.camera, parts)
     h, w = view.depth.shape
     try:
         mask = view.part_pixels(box if box is not None else np.array([0, 0, w, h], float))
@@ -398,10 +398,3 @@ def table_to_world(T: np.ndarray, xy: np.ndarray) -> np.ndarray:
 def _xy_world(T: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Table-frame points on the plane, as world xy."""
     return table_to_world(T, xy)[:, :2]
-
-
-def _metres(depth: np.ndarray) -> np.ndarray:
-    depth = np.asarray(depth)
-    if depth.dtype == np.uint16:
-        return depth.astype(np.float32) / 1000.0
-    return depth.astype(np.float32)

@@ -23,7 +23,6 @@ from tcgen.generate import Scene
 from tcgen.geometry import apply
 
 from .grasp import Gripper
-from .perception import world_from_camera
 from .plan import Plan
 
 SUCCESS_IOU = 0.5
@@ -223,8 +222,7 @@ def part_under(scene: Scene, point_world: np.ndarray, radius: int = PICK_RADIUS_
     window about the point's pixel, since a grasp centre on a thin part can fall a pixel off).
     """
     camera = scene.sample.camera
-    T = np.linalg.inv(world_from_camera(camera))
-    point_cam = T[:3, :3] @ np.asarray(point_world, dtype=np.float64) + T[:3, 3]
+    point_cam = camera.to_camera(np.asarray(point_world, dtype=np.float64)[None])[0]
     if point_cam[2] <= 0:
         return None
     u, v = (round(c) for c in camera.project(point_cam)[0])

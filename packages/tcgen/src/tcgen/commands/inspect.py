@@ -63,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
             )
             print(f"  tool families: {_counts(report.families)}")
             print(f"  target pair sources: {_counts(report.target_sources)}")
+            print(
+                f"  median box long side: parts {report.median_part_px:.0f} px, "
+                f"tool {report.median_tool_px:.0f} px"
+            )
         for w in report.warnings:
             print(f"warning: {w}", file=sys.stderr)
         for prob in report.problems[:50]:

@@ -1,6 +1,6 @@
 """The depth camera: where it is, what it renders, and how its noise looks."""
 
-from .camera import camera_from_config, intrinsics, look_at, random_camera_pose
+from .camera import camera_from_config, intrinsics, look_at, random_view
 from .noise import apply_noise, to_millimetres
 from .render import Mesh, make_renderer
 
@@ -11,6 +11,6 @@ __all__ = [
     "intrinsics",
     "look_at",
     "make_renderer",
-    "random_camera_pose",
+    "random_view",
     "to_millimetres",
 ]

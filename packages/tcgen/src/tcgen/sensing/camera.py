@@ -1,16 +1,15 @@
-"""Camera intrinsics from sensor presets and random poses above the table."""
+"""Camera intrinsics from sensor presets, and random view directions above the table."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..config import CAMERA_PRESETS, GeneratorConfig
+from ..config import CAMERA_PRESETS, MAX_TILT_DEG, GeneratorConfig
 from ..geometry import pose_of
 from ..sample import Camera, Pose
 
-DISTANCE = (0.75, 1.05)  # metres from the table point the camera looks at
-MAX_TILT = np.deg2rad(30.0)  # from straight down
-AIM_JITTER = 0.05  # metres around the table centre
+MAX_TILT = np.deg2rad(MAX_TILT_DEG)  # from straight down
+AIM_JITTER = 0.02  # metres around the middle of the objects
 
 
 def intrinsics(config: GeneratorConfig) -> np.ndarray:
@@ -44,16 +43,19 @@ def look_at(position: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray
     return T
 
 
-def random_camera_pose(rng: np.random.Generator) -> np.ndarray:
-    """A camera above the table looking down at it, tilted up to 30 degrees, any roll."""
-    target = np.array([*rng.uniform(-AIM_JITTER, AIM_JITTER, size=2), 0.0])
+def random_view(
+    rng: np.random.Generator, centre: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """(aim point on the table, unit direction from it to the camera, roll) of a camera looking
+    down at the table near `centre` (world xy), tilted up to MAX_TILT_DEG from straight down,
+    any roll; the distance along the direction is `tcgen.framing`'s to choose."""
+    target = np.array([*(centre + rng.uniform(-AIM_JITTER, AIM_JITTER, size=2)), 0.0])
     tilt = rng.uniform(0.0, MAX_TILT)
     azimuth = rng.uniform(0.0, 2 * np.pi)
-    distance = rng.uniform(*DISTANCE)
     direction = np.array(
         [np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)]
     )
-    return look_at(target + distance * direction, target, rng.uniform(0.0, 2 * np.pi))
+    return target, direction, float(rng.uniform(0.0, 2 * np.pi))
 
 
 def camera_from_config(config: GeneratorConfig, pose_world: np.ndarray) -> Camera:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..sample import SCHEMA_VERSION, Sample
+from ..sample import READABLE_VERSIONS, Sample, Symmetry
 
 TOL = 1e-6
 
@@ -27,12 +27,31 @@ def _box_ok(box: list[int], w: int, h: int) -> bool:
     return 0 <= x1 <= x2 <= w and 0 <= y1 <= y2 <= h
 
 
+def _symmetry_problems(sym: Symmetry | None) -> list[str]:
+    if sym is None:
+        return ["missing"]
+    p = []
+    axis = sym["axis"]
+    if axis is not None and abs(math.sqrt(sum(v * v for v in axis)) - 1) > 1e-3:
+        p.append(f"axis {axis} is not a unit vector")
+    if not all(_unit_quat(q) for q in sym["turns"]):
+        p.append("turns are not unit quaternions with w >= 0")
+    return p
+
+
 def check_sample(s: Sample, metadata: dict[str, Any] | None = None) -> list[str]:
     """Problems with one sample's labels and images; empty if it is sound."""
     p: list[str] = []
     w, h = s.camera.width, s.camera.height
-    if s.schema_version != SCHEMA_VERSION:
+    if s.schema_version not in READABLE_VERSIONS:
         p.append(f"schema_version {s.schema_version}")
+    if s.schema_version >= 2:
+        if s.framing is None:
+            p.append("no framing")
+        for name, sym in [("tool", s.tool.symmetry)] + [
+            (f"part {q.index}", q.symmetry) for q in s.parts
+        ]:
+            p += [f"{name} symmetry: {problem}" for problem in _symmetry_problems(sym)]
     for name, arr in s.images().items():
         want = np.uint16 if name.endswith("depth") else np.uint8
         if arr.shape != (h, w) or arr.dtype != want:

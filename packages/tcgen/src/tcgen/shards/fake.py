@@ -16,6 +16,10 @@ from ..version import __version__
 FAMILIES = ("hammer", "axe", "spatula", "rake", "wrench", "knife")
 SOURCES = ("cut", "substitute", "rescaled", "second_cut", "distractor")
 
+# a round rod along z that also turns end for end, and an object with no symmetry
+ROD = {"center": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, 1.0], "turns": [[1.0, 0.0, 0.0, 0.0]]}
+ASYMMETRIC = {"center": [0.0, 0.0, 0.0], "axis": None, "turns": []}
+
 
 def _pose(rng: np.random.Generator) -> Pose:
     q = rng.normal(size=4)
@@ -66,7 +70,7 @@ def fake_sample(config: GeneratorConfig, job_seed: int, scene_index: int) -> Sam
             mask_id=i + 1,
             pose=_pose(rng),
             visible_fraction=float(rng.uniform(0.5, 1.0)),
-            symmetry={"type": "axial", "axis": [0.0, 0.0, 1.0]} if i % 2 else None,
+            symmetry=ROD if i % 2 else ASYMMETRIC,
         )
         for i in range(k_parts)
     ]
@@ -107,6 +111,7 @@ def fake_sample(config: GeneratorConfig, job_seed: int, scene_index: int) -> Sam
         visible_fraction=1.0,
         attach_xyz=[0.0, 0.0, 0.8],
         attach_uv=[(tb[0] + tb[2]) / 2, (tb[1] + tb[3]) / 2],
+        symmetry=ASYMMETRIC,
     )
     return Sample(
         job_seed=job_seed,
@@ -121,4 +126,5 @@ def fake_sample(config: GeneratorConfig, job_seed: int, scene_index: int) -> Sam
         parts_depth=parts_depth,
         parts_mask=parts_mask,
         generator=__version__,
+        framing=config.framing(),
     )

@@ -39,7 +39,7 @@ from mcap.records import (
     Statistics,
 )
 
-from ..sample import SCHEMA_VERSION, Sample
+from ..sample import READABLE_VERSIONS, Sample
 from .errors import ManifestError, ShardError
 from .manifest import MANIFEST_NAME, Manifest, ShardEntry
 from .schemas import IMAGE_TOPICS, METADATA_NAME, SCHEMAS, TOPIC_BY_ID, TOPICS, decode_image
@@ -181,11 +181,11 @@ class ShardReader:
             raise ShardError(self.path, "corrupt metadata index")
         meta = dict(_parse(Metadata, raw[9:]).metadata)
         version = meta.get("schema_version")
-        if version != str(SCHEMA_VERSION):
+        if version not in {str(v) for v in READABLE_VERSIONS}:
             raise ShardError(
                 self.path,
                 f"sample schema version {version} is not supported "
-                f"(this tcgen reads {SCHEMA_VERSION})",
+                f"(this tcgen reads versions {', '.join(map(str, READABLE_VERSIONS))})",
             )
         out: dict[str, Any] = dict(meta)
         out["schema_version"] = int(version)
@@ -265,11 +265,11 @@ class ShardReader:
             if missing:
                 raise ValueError(f"missing topics {missing}")
             labels = json.loads(payloads["/sample"])
-            if labels.get("schema_version") != SCHEMA_VERSION:
+            if labels.get("schema_version") != self.metadata["schema_version"]:
                 raise ShardError(
                     self.path,
-                    f"scene {k}: sample schema version "
-                    f"{labels.get('schema_version')} is not {SCHEMA_VERSION}",
+                    f"scene {k}: sample schema version {labels.get('schema_version')} is not "
+                    f"the shard's {self.metadata['schema_version']}",
                 )
             if labels.get("scene_index") != k:
                 raise ValueError(f"labels say scene {labels.get('scene_index')}")

@@ -78,6 +78,17 @@ _pose = {
     "properties": {"position": _vec3, "orientation": _quat},
 }
 _two = {"minItems": 2, "maxItems": 2}
+_symmetry = {
+    "description": "every rotation mapping the object onto itself, in its own frame",
+    "type": "object",
+    "required": ["center", "axis", "turns"],
+    "properties": {
+        "center": _vec3,
+        "axis": {"oneOf": [{"type": "null"}, _vec3]},
+        "turns": {"type": "array", "items": _quat},
+    },
+}
+_range = {"type": "array", "items": _num, **_two}
 
 SAMPLE_JSON_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -96,6 +107,7 @@ SAMPLE_JSON_SCHEMA: dict[str, Any] = {
         "job_seed",
         "scene_index",
         "camera",
+        "framing",
         "noise",
         "tool",
         "parts",
@@ -116,6 +128,17 @@ SAMPLE_JSON_SCHEMA: dict[str, Any] = {
                 "pose_world": _pose,
             },
         },
+        "framing": {
+            "type": "object",
+            "required": ["camera_distance", "frame_slack", "near_depth", "max_tilt_deg", "scatter"],
+            "properties": {
+                "camera_distance": _range,
+                "frame_slack": _range,
+                "near_depth": _num,
+                "max_tilt_deg": _num,
+                "scatter": _num,
+            },
+        },
         "noise": {
             "type": "object",
             "required": ["model"],
@@ -132,6 +155,7 @@ SAMPLE_JSON_SCHEMA: dict[str, Any] = {
                 "visible_fraction",
                 "attach_xyz",
                 "attach_uv",
+                "symmetry",
             ],
             "properties": {
                 "family": {"type": "string"},
@@ -142,6 +166,7 @@ SAMPLE_JSON_SCHEMA: dict[str, Any] = {
                 "visible_fraction": _num,
                 "attach_xyz": _vec3,
                 "attach_uv": _uv,
+                "symmetry": _symmetry,
             },
         },
         "parts": {
@@ -166,16 +191,7 @@ SAMPLE_JSON_SCHEMA: dict[str, Any] = {
                     "mask_id": {"type": "integer"},
                     "pose": _pose,
                     "visible_fraction": _num,
-                    "symmetry": {
-                        "oneOf": [
-                            {"type": "null"},
-                            {
-                                "type": "object",
-                                "required": ["type"],
-                                "properties": {"type": {"type": "string"}, "axis": _vec3},
-                            },
-                        ]
-                    },
+                    "symmetry": _symmetry,
                 },
             },
         },

@@ -3,11 +3,13 @@ and CI can call it too. Every problem names its file."""
 
 from __future__ import annotations
 
+import statistics
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..sample import SCHEMA_VERSION
 from .checks import check_sample
 from .errors import DatasetError, ShardError
 from .manifest import MANIFEST_NAME, Manifest, ShardEntry
@@ -26,6 +28,9 @@ class Report:
     target_sources: Counter[str] = field(default_factory=Counter)
     seeds: set[int] = field(default_factory=set)
     generators: set[str] = field(default_factory=set)
+    schema_versions: set[int] = field(default_factory=set)
+    part_sides: list[int] = field(default_factory=list)  # long side of every part's box, px
+    tool_sides: list[int] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)  # "path: what is wrong"
     warnings: list[str] = field(default_factory=list)
     manifest: Manifest | None = None
@@ -33,6 +38,15 @@ class Report:
     @property
     def ok(self) -> bool:
         return not self.problems
+
+    @property
+    def median_part_px(self) -> float | None:
+        """Median long side of the parts' boxes: how large the parts are framed."""
+        return statistics.median(self.part_sides) if self.part_sides else None
+
+    @property
+    def median_tool_px(self) -> float | None:
+        return statistics.median(self.tool_sides) if self.tool_sides else None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -46,6 +60,9 @@ class Report:
             "target_sources": dict(self.target_sources.most_common()),
             "seeds": sorted(self.seeds),
             "generators": sorted(self.generators),
+            "schema_versions": sorted(self.schema_versions),
+            "median_part_px": self.median_part_px,
+            "median_tool_px": self.median_tool_px,
             "complete": self.manifest.complete if self.manifest else None,
             "problems": self.problems,
             "warnings": self.warnings,
@@ -85,6 +102,15 @@ def _check_shard(
         report.bytes += r.size
         report.seeds.add(meta["seed"])
         report.generators.add(str(meta.get("generator")))
+        if meta["schema_version"] < SCHEMA_VERSION and meta["schema_version"] not in (
+            report.schema_versions
+        ):
+            report.warnings.append(
+                f"{path}: schema {meta['schema_version']} shard: every symmetry is unknown and "
+                "the camera was framed as tcgen 0.1 framed it; regenerate it for schema "
+                f"{SCHEMA_VERSION}"
+            )
+        report.schema_versions.add(meta["schema_version"])
         if quick:
             report.samples += len(r)
             return
@@ -95,9 +121,15 @@ def _check_shard(
                 report.problems.append(f"{path}: scene {s.scene_index}: {problem}")
             report.parts[len(s.parts)] += 1
             report.families[s.tool.family] += 1
+            report.tool_sides.append(_long_side(s.tool.box))
+            report.part_sides += [_long_side(q.box) for q in s.parts]
             target = s.target
             report.target_sources["+".join(sorted(s.parts[i].source for i in target.parts))] += 1
         report.samples += n
+
+
+def _long_side(box: list[int]) -> int:
+    return max(box[2] - box[0], box[3] - box[1])
 
 
 def inspect(spec: str | Path, quick: bool = False) -> Report:

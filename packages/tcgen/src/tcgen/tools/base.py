@@ -48,8 +48,6 @@ def hull(points: np.ndarray) -> m3d.Manifold:
 class Tool:
     """A tool in its own frame (main axis +x), ready to be cut.
 
-    `symmetry_axis` is (point, unit direction) when the whole tool is a solid of revolution,
-    which makes a part cut square to that axis symmetric about it (DESIGN.md, "symmetry").
     `joint_x` is set for the paper's model-combination tools: cut square there, the two parts
     are the T/L/X/I parts the tool was combined from.
     """
@@ -59,7 +57,6 @@ class Tool:
     solid: m3d.Manifold
     pieces: list[np.ndarray]
     params: dict[str, float] = field(default_factory=dict)
-    symmetry_axis: tuple[np.ndarray, np.ndarray] | None = None
     joint_x: float | None = None  # where a model-combination tool's two parts meet, on x
 
     @property
@@ -152,12 +149,11 @@ class Builder:
         self,
         family: str,
         params: dict[str, float],
-        symmetry_axis: tuple[np.ndarray, np.ndarray] | None = None,
         source: str = "procedural",
     ) -> Tool:
         solid = m3d.Manifold.batch_boolean(self._solids, m3d.OpType.Add)
         pieces = [to_arrays(s)[0] for s in self._solids]
-        return Tool(family, source, solid, pieces, dict(params), symmetry_axis)
+        return Tool(family, source, solid, pieces, dict(params))
 
 
 _AXIS_FROM_Z = {
@@ -165,8 +161,6 @@ _AXIS_FROM_Z = {
     "x": np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]]),
     "y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
 }
-
-X_AXIS = (np.zeros(3), np.array([1.0, 0.0, 0.0]))
 
 
 @dataclass(frozen=True)

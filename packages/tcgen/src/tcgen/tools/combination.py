@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import X_AXIS, Builder, Family, Tool, family
+from .base import Builder, Family, Tool, family
 
 SHAPES = ("I", "T", "L", "X")
 OVERLAP = 0.003  # parts overlap at a joint: cylinders that merely touch union into two bodies
@@ -161,8 +161,7 @@ def _primitive_builder(shape: str):
     def build(p: dict[str, float]) -> Tool:
         bar = _bar(p, shape, "") if shape != "I" else {}
         b = add_part(Builder(), shape, 0.0, p["stem_length"], p["stem_radius"], **bar)
-        axis = X_AXIS if shape == "I" else None
-        return b.build(name, p, symmetry_axis=axis, source="distractor")
+        return b.build(name, p, source="distractor")
 
     build.__name__ = build.__qualname__ = name
     build.__doc__ = f"A standalone {shape}-shaped part of cylinders, for distractors."
@@ -181,8 +180,7 @@ PRIMITIVES: dict[str, Family] = {
 def primitive_part(rng: np.random.Generator, shape: str | None = None) -> Tool:
     """A standalone cylinder-based part (0.06-0.25 m along +x), shape drawn from T/L/X/I.
 
-    Family "primitive_<shape>", source "distractor"; the I is a plain cylinder and carries
-    `symmetry_axis=X_AXIS`.
+    Family "primitive_<shape>", source "distractor"; the I is a plain cylinder.
     """
     if shape is None:
         shape = SHAPES[int(rng.integers(len(SHAPES)))]

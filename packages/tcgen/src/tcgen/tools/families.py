@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import X_AXIS, Builder, Tool, family
+from .base import Builder, Tool, family
 
 # Primitives always overlap by this much: two that merely touch union into two bodies.
 OVERLAP = 0.002
@@ -57,7 +57,7 @@ def screwdriver(p: dict[str, float]) -> Tool:
         .cylinder(
             sr, tip, center=(hl + sl + tip / 2 - OVERLAP, 0, 0), axis="x", radius_end=sr * 0.3
         )
-        .build("screwdriver", p, symmetry_axis=X_AXIS)
+        .build("screwdriver", p)
     )
 
 
@@ -643,5 +643,5 @@ def awl(p: dict[str, float]) -> Tool:
             axis="x",
             radius_end=0.1 * sr,
         )
-        .build("awl", p, symmetry_axis=X_AXIS)
+        .build("awl", p)
     )

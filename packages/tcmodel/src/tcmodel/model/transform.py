@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tcgen.camera import depth_m
 
 
 def normalise_depth(depth_m: torch.Tensor, depth_scale: float) -> torch.Tensor:
@@ -34,9 +35,7 @@ def prepare_depth(
     if isinstance(depth, np.ndarray):
         if depth.ndim != 2:
             raise ValueError(f"a depth map is (H, W); got shape {depth.shape}")
-        if depth.dtype == np.uint16:
-            depth = depth.astype(np.float32) / 1000.0
-        depth = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))
+        depth = torch.from_numpy(np.ascontiguousarray(depth_m(depth)))
     depth = depth.float()
     h0, w0 = depth.shape
     w, h = input_size

@@ -1,0 +1,145 @@
+"""Symmetries found from the geometry: hand-made solids with known groups, and on generated
+tables every listed turn holds and no principal-axis flip that holds is missed."""
+
+from __future__ import annotations
+
+import manifold3d as m3d
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from tcgen.config import GeneratorConfig
+from tcgen.library import tool_library
+from tcgen.symmetry import _moments, find_symmetry, self_iou
+from tcgen.table import draw_table
+from tcgen.tools.base import Builder, to_arrays
+
+
+def _turns(sym) -> list[np.ndarray]:
+    return [Rotation.from_quat(q).as_matrix() for q in sym["turns"]]
+
+
+def _covered(R: np.ndarray, sym) -> bool:
+    """R is the identity or a listed turn, each composed with any turn about the axis."""
+    axis = None if sym["axis"] is None else np.asarray(sym["axis"])
+    for T in [np.eye(3), *_turns(sym)]:
+        D = T.T @ R
+        if axis is not None and np.allclose(D @ axis, axis, atol=1e-3):
+            return True
+        if axis is None and np.allclose(D, np.eye(3), atol=1e-3):
+            return True
+    return False
+
+
+def _assert_turns_hold(solid: m3d.Manifold, sym, min_iou: float = 0.95) -> None:
+    centre = np.asarray(sym["center"])
+    for R in _turns(sym):
+        assert self_iou(solid, R, centre) >= min_iou
+    if sym["axis"] is not None:
+        for degrees in (13.0, 77.0, 160.0):
+            R = Rotation.from_rotvec(np.deg2rad(degrees) * np.asarray(sym["axis"])).as_matrix()
+            assert self_iou(solid, R, centre) >= min_iou
+
+
+def test_a_cylinder_is_round_and_turns_end_for_end():
+    rod = m3d.Manifold.cylinder(0.2, 0.02, 0.02, 24).translate((0.1, 0.0, -0.1))
+    sym = find_symmetry(rod)
+    np.testing.assert_allclose(np.abs(sym["axis"]), [0, 0, 1], atol=1e-6)
+    np.testing.assert_allclose(sym["center"], [0.1, 0.0, 0.0], atol=1e-6)
+    assert len(sym["turns"]) == 1  # the flip; with the axis it stands for every perpendicular one
+    _assert_turns_hold(rod, sym)
+
+
+def test_a_cone_is_round_but_has_no_flip():
+    cone = m3d.Manifold.cylinder(0.2, 0.03, 0.005, 24)
+    sym = find_symmetry(cone)
+    assert sym["axis"] is not None and sym["turns"] == []
+
+
+def test_a_box_has_three_flips_and_no_axis():
+    box = m3d.Manifold.cube((0.3, 0.05, 0.02), center=True)
+    sym = find_symmetry(box)
+    assert sym["axis"] is None
+    assert len(sym["turns"]) == 3
+    for k in range(3):
+        flip = Rotation.from_rotvec(np.pi * np.eye(3)[k]).as_matrix()
+        assert _covered(flip, sym)
+    _assert_turns_hold(box, sym)
+
+
+def test_a_square_rod_has_quarter_turns_and_four_flips():
+    rod = m3d.Manifold.cube((0.3, 0.03, 0.03), center=True)
+    sym = find_symmetry(rod)
+    assert sym["axis"] is None
+    # about its length: 90, 180, 270; across it: the two face normals and the two diagonals
+    assert len(sym["turns"]) == 7
+    quarter = Rotation.from_rotvec(np.pi / 2 * np.array([1.0, 0, 0])).as_matrix()
+    assert _covered(quarter, sym)
+    _assert_turns_hold(rod, sym)
+
+
+def test_a_hammer_shape_keeps_only_its_flip_through_head_and_handle():
+    # handle along x, a head across it at one end that sticks out further on one side
+    hammer = (
+        Builder()
+        .cylinder(0.012, 0.25, center=(0.125, 0, 0), axis="x")
+        .box((0.03, 0.10, 0.03), center=(0.25, 0.02, 0))
+        .build("hammer", {})
+    ).solid
+    sym = find_symmetry(hammer)
+    assert sym["axis"] is None
+    assert len(sym["turns"]) <= 1
+    _assert_turns_hold(hammer, sym)
+
+
+def test_the_threshold_is_a_config_field_and_lower_finds_more():
+    # a box whose ends differ a little: end-for-end it keeps a self-IoU of about 0.9
+    solid = m3d.Manifold.cube((0.3, 0.04, 0.04), center=True) + m3d.Manifold.cube(
+        (0.03, 0.044, 0.044), center=True
+    ).translate((0.14, 0, 0))
+    end_for_end = Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix()
+    assert 0.85 < self_iou(solid, end_for_end, _moments(*to_arrays(solid))[0]) < 0.99
+    assert not _covered(end_for_end, find_symmetry(solid, 0.99))
+    assert _covered(end_for_end, find_symmetry(solid, 0.85))
+    with pytest.raises(ValueError, match="symmetry_iou"):
+        GeneratorConfig(symmetry_iou=1.0)
+
+
+def test_the_same_mesh_gives_the_same_answer():
+    solid = m3d.Manifold.cube((0.3, 0.05, 0.02), center=True).rotate((10.0, 20.0, 30.0))
+    assert find_symmetry(solid) == find_symmetry(solid)
+    copy = m3d.Manifold(solid.to_mesh())
+    np.testing.assert_allclose(
+        find_symmetry(copy)["turns"], find_symmetry(solid)["turns"], atol=1e-6
+    )
+
+
+@pytest.fixture(scope="module")
+def tables():
+    config, library = GeneratorConfig(), tool_library(None)
+    out = []
+    for seed in range(8):
+        rng = np.random.default_rng([5, seed])
+        tool = library.reference(rng)
+        table = draw_table(
+            rng, tool, 4, config.margin, config.min_fitness, library.other, library.primitive
+        )
+        if table is not None:
+            out.append(table)
+    return out
+
+
+def test_no_principal_flip_that_holds_is_missed(tables):
+    """The issue's goal: a 180-degree turn about a principal axis through the centre of volume
+    with self-IoU >= 0.95 is always covered; and every listed turn holds."""
+    checked = 0
+    for table in tables:
+        for solid in [table.tool.solid, *(c.solid for c in table.candidates)]:
+            sym = find_symmetry(solid)
+            centre, axes, *_ = _moments(*to_arrays(solid))
+            for k in range(3):
+                flip = Rotation.from_rotvec(np.pi * axes[:, k]).as_matrix()
+                if self_iou(solid, flip, centre) >= 0.95:
+                    assert _covered(flip, sym)
+                    checked += 1
+            _assert_turns_hold(solid, sym)
+    assert checked > 0
