@@ -21,7 +21,7 @@ from fastapi.responses import FileResponse, PlainTextResponse
 from ..jobs import DEFAULT_RECYCLE_AFTER, DEFAULT_SAMPLE_FN
 from ..shards import DatasetError, Manifest, ShardEntry
 from ..version import __version__
-from . import errors
+from . import errors, samples, web
 from .auth import BearerAuth
 from .metrics import Metrics
 from .models import Created, JobRequest, JobStatus, ShardOut, job_status, parse_config
@@ -162,6 +162,13 @@ def create_app(settings: Settings) -> FastAPI:
             filename=entry.name,
             headers={"X-Sha256": entry.sha256},
         )
+
+    def listed_shards(job_id: str) -> tuple[Path, list[ShardEntry], int]:
+        job = get_job(job_id)
+        return scheduler.job_dir(job.id), list(manifest_entries(job).values()), job.n
+
+    app.include_router(samples.router(listed_shards))
+    web.mount(app)
 
     @app.get("/healthz", tags=["service"])
     def healthz() -> dict[str, str]:

@@ -2,7 +2,8 @@
 
 The check is ASGI middleware rather than a route dependency so that it covers everything,
 `/docs`, `/openapi.json` and unknown paths included (a stranger learns nothing, not even
-which paths exist); only `/healthz` stays open for load balancers and orchestrators.
+which paths exist); only `/healthz` stays open for load balancers and orchestrators, and the
+web page's shell (web.PAGE_PATH), which holds no data and asks the browser for the token.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import error_body
+from .web import PAGE_PATH
 
 OPEN_PATHS = frozenset({"/healthz"})
 Scope = MutableMapping[str, Any]
@@ -53,14 +55,15 @@ def check_listen(host: str, token: str | None, insecure: bool) -> None:
 
 
 class BearerAuth:
-    """401 for any request but OPEN_PATHS without `Authorization: Bearer <token>`."""
+    """401 for any request but OPEN_PATHS and PAGE_PATH without `Authorization: Bearer <token>`."""
 
     def __init__(self, app: ASGIApp, token: str) -> None:
         self.app = app
         self.expected = f"Bearer {token}".encode()
 
     async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
-        if scope["type"] == "http" and scope["path"] not in OPEN_PATHS:
+        path = scope.get("path", "")
+        if scope["type"] == "http" and not (path in OPEN_PATHS or PAGE_PATH.fullmatch(path)):
             got = dict(scope.get("headers") or []).get(b"authorization", b"")
             if not hmac.compare_digest(got, self.expected):
                 detail = "a valid bearer token is required" if got else "no bearer token"
