@@ -58,6 +58,7 @@ bench: $(STAMP)
 	$(if $(wildcard bench/gen_throughput.py),$(PY) bench/gen_throughput.py)
 	$(if $(wildcard bench/model_speed.py),$(PY) bench/model_speed.py)
 	$(if $(wildcard bench/plan_speed.py),$(PY) bench/plan_speed.py)
+	$(if $(wildcard bench/web_speed.py),$(PY) bench/web_speed.py)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache

@@ -44,7 +44,7 @@ function downloadLink(jobId, shard, onError) {
 
 function shardsTable(jobId, shards, onError) {
   if (!shards.length) return h("p", { class: "muted" }, "No finished shard yet.");
-  return h("table", { id: "shards" },
+  return h("div", { class: "scroll" }, h("table", { id: "shards" },
     h("thead", {}, h("tr", {}, ["name", "scenes", "samples", "size", "sha256", ""].map((t) => h("th", {}, t)))),
     h("tbody", {}, shards.map((s) => h("tr", { dataset: { name: s.name, sha256: s.sha256 } },
       h("td", { class: "mono" }, s.name),
@@ -52,7 +52,7 @@ function shardsTable(jobId, shards, onError) {
       h("td", {}, s.count),
       h("td", {}, bytes(s.bytes)),
       h("td", { class: "mono sha" }, s.sha256),
-      h("td", {}, downloadLink(jobId, s, onError))))));
+      h("td", {}, downloadLink(jobId, s, onError)))))));
 }
 
 /** The labels beside a preview: tool family, the parts, the target pair and its fitness. */

@@ -164,13 +164,13 @@ export function jobsView(main, onError) {
       "section",
       { class: "card" },
       h("h2", {}, "Jobs ", h("small", {}, count, updated)),
-      h(
+      h("div", { class: "scroll" }, h(
         "table",
         { id: "jobs" },
         h("thead", {}, h("tr", {}, ["id", "state", "progress", "created", "finished", "error", ""]
           .map((t) => h("th", {}, t)))),
         tbody,
-      ),
+      )),
     );
   refresh();
   return { stop() { stopped = true; clearTimeout(timer); } };
