@@ -1,7 +1,8 @@
 """The web page in a real browser (headless Chromium driven by Playwright) against a real
 `tcgen serve` with a token and the real generator: submit from the form and watch the job
 succeed without reloading, open a preview, download a shard and check its sha256, see the
-API's error beside a bad field, cancel after confirming, and see nothing without the token."""
+API's error beside a bad field, cancel after confirming, see nothing without the token, and a
+failed job's error (on a server without a token, where downloads are plain links)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from tcgen.shards import Manifest, open_shards
 TOKEN = "br0wser-t0ken"
 CHROMIUM = os.environ.get("TCGEN_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 WAIT_MS = 60_000
+BIG_SEED = 2**53 + 1  # past what a JS number holds exactly: the form must send the digits
 
 
 @pytest.fixture(scope="module")
@@ -42,19 +44,20 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 @pytest.fixture
 def context(browser: Browser) -> Iterator[BrowserContext]:
+    """A fresh browser profile; an uncaught error in the page's script fails the test."""
     ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
     ctx.set_default_timeout(WAIT_MS)
+    errors: list[str] = []
+    ctx.on("weberror", lambda e: errors.append(str(e.error)))
     yield ctx
     ctx.close()
+    assert errors == []
 
 
 def signed_in(context: BrowserContext, server: Server, path: str = "/") -> Page:
     """A page opened from a link that carries the token in its fragment."""
     page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(f"{server.url}{path}#token={TOKEN}")
-    page.errors = errors  # type: ignore[attr-defined]
     return page
 
 
@@ -66,7 +69,7 @@ def test_submit_watch_preview_download(
     assert "#" not in page.url  # the fragment's token left the address bar...
     assert page.evaluate("sessionStorage.getItem('tcgen.token')") == TOKEN  # ...for the tab
 
-    for name, value in [("n", "4"), ("shard_size", "2"), ("seed", "7"),
+    for name, value in [("n", "4"), ("shard_size", "2"), ("seed", str(BIG_SEED)),
                         ("resolution", "160x120"), ("parts", "3-4")]:  # fmt: skip
         page.fill(f"#f-{name}", value)
     page.select_option("#f-noise", "gaussian")
@@ -79,7 +82,7 @@ def test_submit_watch_preview_download(
     expect(row).to_contain_text("4 / 4")
     expect(row).to_contain_text("2 / 2 shards")
     job = server.job(job_id)
-    assert (job["n"], job["seed"], job["config"]["noise"]) == (4, 7, "gaussian")
+    assert (job["n"], job["seed"], job["config"]["noise"]) == (4, BIG_SEED, "gaussian")
     assert job["config"]["resolution"] == [160, 120] and job["config"]["parts"] == [3, 4]
 
     row.locator("a").click()
@@ -115,7 +118,6 @@ def test_submit_watch_preview_download(
     download.value.save_as(saved)
     assert download.value.suggested_filename == name
     assert hashlib.sha256(saved.read_bytes()).hexdigest() == listed[name]
-    assert page.errors == []  # type: ignore[attr-defined]
 
 
 def test_bad_fields_show_the_api_error(context: BrowserContext, server: Server) -> None:
@@ -180,3 +182,31 @@ def test_nothing_without_the_token(context: BrowserContext, server: Server) -> N
     page.wait_for_function(
         "img => img.complete && img.naturalWidth > 0", arg=preview.element_handle()
     )
+
+
+def test_a_failed_job_shows_its_error_and_no_token_needs_none(
+    browser: Browser, tmp_path: Path
+) -> None:
+    """Without --token-file the page asks for nothing and a shard link is a plain download."""
+    args = ("--sample-fn", "service_helpers:fails_on_2")
+    with running(tmp_path / "data", *args, workers=1) as server:
+        job_id = server.submit(3, shard_size=1)
+        ctx = browser.new_context(accept_downloads=True)
+        ctx.set_default_timeout(WAIT_MS)
+        page = ctx.new_page()
+        page.goto(server.url)
+        row = page.locator(f"#job-{job_id}")
+        expect(row).to_have_attribute("data-state", "failed")
+        expect(row.locator(".job-error summary")).to_contain_text("no valid sample here")
+        row.locator("a").click()
+        expect(page.locator("#job-error")).to_contain_text("RuntimeError: no valid sample here")
+        expect(page.locator("#token-form")).to_have_count(0)
+        link = page.locator("#shards tbody tr").first.locator("a.download")
+        assert link.get_attribute("href") == f"/v1/jobs/{job_id}/shards/shard-000000.mcap"
+        with page.expect_download() as download:
+            link.click()
+        saved = tmp_path / "got.mcap"
+        download.value.save_as(saved)
+        listed = Manifest.load(server.data / "jobs" / job_id).shards[0]
+        assert hashlib.sha256(saved.read_bytes()).hexdigest() == listed.sha256
+        ctx.close()
