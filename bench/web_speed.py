@@ -105,7 +105,7 @@ class Serve:
         try:
             self.conn.request(method, path, data, headers)
             r = self.conn.getresponse()
-        except (http.client.RemoteDisconnected, ConnectionResetError):  # idle past keep-alive
+        except ConnectionError:  # idle past the keep-alive: the server closed the connection
             self.conn.close()
             self.conn.request(method, path, data, headers)
             r = self.conn.getresponse()
@@ -135,19 +135,21 @@ class Serve:
 
 
 def render_times(browser: Browser, url: str, rows: int, runs: int) -> list[tuple[float, float]]:
-    """(seconds measured here, the page's own performance.now()) from navigation to `rows`
-    rows drawn, once per fresh context."""
+    """(seconds measured here, seconds by the page's performance.now()) from navigation to
+    `rows` rows drawn (checked at every animation frame), once per fresh context."""
     out = []
     for _ in range(runs):
         ctx = browser.new_context(viewport={"width": 1280, "height": 900})
         page = ctx.new_page()
         start = time.perf_counter()
         page.goto(f"{url}/#token={TOKEN}", wait_until="commit")
-        page.wait_for_function(
-            f"() => document.querySelectorAll('#jobs tbody tr[data-id]').length >= {rows}",
+        drawn = page.wait_for_function(
+            "rows => document.querySelectorAll('#jobs tbody tr[data-id]').length >= rows"
+            " && performance.now()",  # since the navigation started, by the page's clock
+            arg=rows,
             polling="raf",
         )
-        out.append((time.perf_counter() - start, page.evaluate("performance.now()") / 1000))
+        out.append((time.perf_counter() - start, drawn.json_value() / 1000))
         ctx.close()
     return out
 
