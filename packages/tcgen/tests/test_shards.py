@@ -20,6 +20,7 @@ from tcgen.shards import (
     SAMPLE_SCHEMA_NAME,
     TOPICS,
     Manifest,
+    ManifestError,
     ShardError,
     ShardReader,
     encode_sample,
@@ -237,3 +238,12 @@ def test_real_generator_round_trip(tmp_path: Path) -> None:
     assert all(a.equals(b) for a, b in zip(ss, back, strict=True))
     report = inspect(str(tmp_path / "g.mcap"))
     assert report.ok, report.problems
+
+
+@pytest.mark.parametrize("cls", [ShardError, ManifestError])
+def test_errors_pickle(cls: type) -> None:
+    """A process pool sends a worker's exception back pickled: one that cannot be rebuilt
+    kills the pool's result thread, and the run hangs."""
+    back = pickle.loads(pickle.dumps(cls("a/b.mcap", "corrupt")))
+    assert type(back) is cls and back.path == Path("a/b.mcap") and back.reason == "corrupt"
+    assert str(back) == "a/b.mcap: corrupt"

@@ -258,3 +258,39 @@ def test_predict_takes_a_camera_dict(trained_ckpt, samples):
     result = tcmodel.load(trained_ckpt).predict(s.tool_depth, s.parts_depth, asdict(s.camera))
     xyz = result.to_dict()["pairs"][0]["attach_xyz"]
     assert any(p is not None and p[2] > 0.5 for p in xyz)  # metres in front of the camera
+
+
+def _interrupted_job(directory, listed_shards: int, n: int):
+    """A job directory as a killed `tcgen shard` leaves it: some shards, a manifest saying
+    `complete: false`."""
+    from tcgen import GeneratorConfig
+    from tcgen.shards import Manifest, ShardEntry, write_shard
+    from tcmodel.synthetic import make_sample
+
+    config = GeneratorConfig(resolution=(160, 120), noise="gaussian").to_dict()
+    directory.mkdir()
+    entries = []
+    for i in range(listed_shards):
+        name = f"shard-{i:06d}.mcap"
+        info = write_shard(directory / name, [make_sample(1, k) for k in range(4 * i, 4 * i + 4)],
+                           config, 1)  # fmt: skip
+        entries.append(ShardEntry(name, (info.first, info.last), 4, info.bytes, info.sha256))
+    Manifest("test", 1, 1, n, 4, config, entries).save(directory)
+    return directory
+
+
+@pytest.mark.parametrize("command", ["eval", "train"])
+def test_an_incomplete_job_is_refused_unless_allowed(trained_ckpt, tmp_path, capsys, command):
+    job = _interrupted_job(tmp_path / "job", 2, 12)
+    out = tmp_path / ("report.json" if command == "eval" else "run")
+    argv = ["--shards", str(job), "--out", str(out)]
+    argv += ["--ckpt", str(trained_ckpt)] if command == "eval" else ["--preset", "tiny"]
+    argv += ["--steps", "1", "--no-progress"] if command == "train" else []
+    assert main([command, *argv]) == 2
+    err = capsys.readouterr().err
+    assert "incomplete job" in err and "lists 8 of its 12 samples" in err
+    assert not (out if command == "eval" else out / "last.pt").exists()
+    assert main([command, *argv, "--allow-incomplete"]) == 0
+    assert "reading an incomplete job, 8 of its 12 samples" in capsys.readouterr().err
+    if command == "eval":
+        assert json.loads(out.read_text())["samples"] == 8

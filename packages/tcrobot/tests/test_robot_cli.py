@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from dataclasses import asdict
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from tcgen.geometry import apply
-from tcgen.shards import read_sample, write_shard
+from tcgen.shards import ShardReader, read_sample, write_shard
 from tcgen.tools.base import to_arrays
 from tcrobot.cli import main
 
@@ -180,7 +183,7 @@ def test_sim_refuses_samples_tcgen_does_not_rebuild(scenes, generator, tmp_path)
     write_shard(path, [scenes[0].sample], {**config.to_dict(), "noise": "none"}, seed)
     out = tmp_path / "report.json"
     assert (
-        main(["sim", "--oracle", "--shards", str(path), "--out", str(out), "--workers", "1"]) == 0
+        main(["sim", "--oracle", "--shards", str(path), "--out", str(out), "--workers", "1"]) == 2
     )
     report = json.loads(out.read_text())
     assert report["total"]["trials"] == 0
@@ -193,3 +196,53 @@ def test_sim_with_a_checkpoint_that_is_not_one(shard, tmp_path, capsys):
     argv = ["sim", "--ckpt", str(bad), "--shards", shard, "--out", str(tmp_path / "r.json")]
     assert main(argv) == 2
     assert "cannot use checkpoint" in capsys.readouterr().err
+
+
+def _corrupt_scene(path: Path, scene_index: int) -> None:
+    """Flip a byte in the middle of one sample's chunk: that sample, and only it, is unreadable."""
+    with ShardReader(path) as r:
+        chunk = r._chunks[r.scene_indices.index(scene_index)]
+    data = bytearray(path.read_bytes())
+    data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_sim_over_a_corrupt_sample_keeps_the_others(scenes, generator, tmp_path, workers):
+    """One corrupt sample among three: the run ends (it hung with a pool, since ShardError did
+    not pickle), names the sample, exits 2 and still reports the two it could try."""
+    path = tmp_path / "shard-000000.mcap"
+    config, seed = generator
+    write_shard(path, [sc.sample for sc in scenes[:3]], config.to_dict(), seed)
+    _corrupt_scene(path, 1)
+    out = tmp_path / "report.json"
+    argv = ["sim", "--oracle", "--shards", str(path), "--out", str(out), "--workers", workers]
+    run = subprocess.run(
+        [sys.executable, "-m", "tcrobot.cli", *argv], capture_output=True, text=True, timeout=300
+    )
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr
+    assert "scene 1" in run.stderr and "corrupt" in run.stderr
+    report = json.loads(out.read_text())
+    assert report["total"]["trials"] == 2
+    assert [(e["scene_index"], "corrupt" in e["error"]) for e in report["errors"]] == [(1, True)]
+
+
+def test_sim_refuses_an_incomplete_job_unless_allowed(scenes, generator, tmp_path, capsys):
+    """A job directory a kill left at 2 of its 5 samples is not taken for the whole job."""
+    from tcgen.shards import Manifest, ShardEntry
+
+    config, seed = generator
+    job = tmp_path / "job"
+    job.mkdir()
+    info = write_shard(job / "shard-000000.mcap", [s.sample for s in scenes[:2]],
+                       config.to_dict(), seed)  # fmt: skip
+    entry = ShardEntry("shard-000000.mcap", (0, 1), 2, info.bytes, info.sha256)
+    Manifest("test", 1, seed, 5, 2, config.to_dict(), [entry]).save(job)
+    out = tmp_path / "report.json"
+    argv = ["sim", "--oracle", "--shards", str(job), "--out", str(out), "--workers", "1"]
+    assert main(argv) == 2
+    assert "lists 2 of its 5 samples" in capsys.readouterr().err and not out.exists()
+    assert main([*argv, "--allow-incomplete"]) == 0
+    assert "reading an incomplete job, 2 of its 5 samples" in capsys.readouterr().err
+    assert json.loads(out.read_text())["total"]["trials"] == 2

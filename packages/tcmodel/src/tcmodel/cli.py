@@ -35,6 +35,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ckpt-every", type=int, default=500)
     p.add_argument("--log-every", type=int, default=10)
     p.add_argument("--resume", action="store_true", help="continue RUN/last.pt")
+    p.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="read a job whose manifest is not complete (an interrupted run), saying so",
+    )
     p.add_argument("--device", default="auto", help="auto, cpu, cuda")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_train)
@@ -64,6 +69,7 @@ def _train(args: argparse.Namespace) -> int:
             ckpt_every=args.ckpt_every,
             log_every=args.log_every,
             resume=args.resume,
+            allow_incomplete=args.allow_incomplete,
             device=args.device,
             progress=not args.no_progress,
         )
@@ -80,13 +86,21 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="REPORT.json")
     p.add_argument("--limit", type=int, help="at most this many samples")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="read a job whose manifest is not complete (an interrupted run), saying so",
+    )
     p.set_defaults(func=_eval)
 
 
 def _eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate_checkpoint, markdown_table
 
-    reports = [evaluate_checkpoint(c, args.shards, args.limit, args.device) for c in args.ckpt]
+    reports = [
+        evaluate_checkpoint(c, args.shards, args.limit, args.device, args.allow_incomplete)
+        for c in args.ckpt
+    ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     body = reports[0] if len(reports) == 1 else reports
     args.out.write_text(json.dumps(body, indent=2) + "\n")

@@ -8,6 +8,7 @@ consumer), so resuming is replaying the order and skipping what was already cons
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,12 +39,17 @@ class DataError(ValueError):
     """Shards that cannot be trained or evaluated on; the message says which and why."""
 
 
-def resolve(spec: str | Path | Sequence[str | Path]) -> list[Path]:
-    """Shard files of a glob, a directory, a file or a list, through tcgen's reader."""
+def resolve(spec: str | Path | Sequence[str | Path], allow_incomplete: bool = False) -> list[Path]:
+    """Shard files of a glob, a directory, a file or a list, through tcgen's reader. A job that
+    is not complete is refused (tcgen's IncompleteJobError, listed and expected counts) unless
+    `allow_incomplete`, and then a warning on stderr says how much of it there is."""
     from tcgen.shards import resolve_shards
 
+    def note(message: str) -> None:
+        print(f"tcmodel: warning: {message}", file=sys.stderr)
+
     try:
-        return list(resolve_shards(spec))
+        return list(resolve_shards(spec, allow_incomplete=allow_incomplete, note=note))
     except FileNotFoundError as e:
         raise DataError(f"no shards found for {spec!s}: {e}") from None
 

@@ -21,13 +21,16 @@ WARMUP = 3
 
 
 def iter_samples(
-    shards: str | Path | Sequence[str | Path], limit: int | None = None
+    shards: str | Path | Sequence[str | Path],
+    limit: int | None = None,
+    allow_incomplete: bool = False,
 ) -> Iterator[Sample]:
-    """Samples of the shards in order (shard by shard, scene order), at most `limit`."""
+    """Samples of the shards in order (shard by shard, scene order), at most `limit`; an
+    incomplete job only if `allow_incomplete`."""
     from .data import open_reader, resolve
 
     n = 0
-    for path in resolve(shards):
+    for path in resolve(shards, allow_incomplete):
         for sample in open_reader(path):  # type: ignore[attr-defined]
             if limit is not None and n >= limit:
                 return
@@ -67,9 +70,10 @@ def evaluate_checkpoint(
     shards: str | Path | Sequence[str | Path],
     limit: int | None = None,
     device: str = "cpu",
+    allow_incomplete: bool = False,
 ) -> dict[str, Any]:
     predictor = load(ckpt, device=device)
-    report = evaluate(predictor, iter_samples(shards, limit))
+    report = evaluate(predictor, iter_samples(shards, limit, allow_incomplete))
     report["ckpt"] = str(ckpt)
     return report
 

@@ -23,7 +23,7 @@ from torch.utils.data import DataLoader
 
 from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from .config import model_config
-from .data import Augment, Batch, DataState, ShardDataset, collate
+from .data import Augment, Batch, DataState, ShardDataset, collate, resolve
 from .evaluate import evaluate
 from .model import TCGRCNN
 from .predict import Predictor
@@ -57,6 +57,7 @@ class TrainArgs:
     log_every: int = 10
     ckpt_every: int = 500
     resume: bool = False
+    allow_incomplete: bool = False  # read a job whose manifest is not complete (and say so)
     device: str = "auto"
     progress: bool = True
     model_overrides: dict[str, Any] = field(default_factory=dict)
@@ -223,6 +224,7 @@ def train(
             args.shards,
             cfg.input_size,
             cfg.depth_scale,
+            paths=resolve(args.shards, args.allow_incomplete),
             shuffle=True,
             buffer=args.buffer,
             seed=args.seed,
@@ -240,8 +242,10 @@ def train(
     if val_samples is None and args.val is not None:
         from .evaluate import iter_samples
 
+        val_paths = resolve(args.val, args.allow_incomplete)
+
         def val_samples() -> Iterable[Any]:
-            return iter_samples(args.val, args.val_samples)
+            return iter_samples(val_paths, args.val_samples)
 
     logger = Logger(out / "metrics.csv", args.resume and ckpt is not None) if rank == 0 else None
     bar = None

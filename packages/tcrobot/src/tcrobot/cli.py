@@ -1,7 +1,8 @@
 """`tcrobot` command line: `plan` one sample (or raw depth files), `sim` many.
 
 Exit status: 0 done; 1 a plan was written but cannot be executed (its `problems` say why);
-2 bad arguments or inputs, with a message naming what is wrong.
+2 bad arguments or inputs, with a message naming what is wrong (for `sim`, also when some
+samples could not be tried: the report of the others is written first).
 """
 
 from __future__ import annotations
@@ -92,6 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="report JSON to write")
     s.add_argument("--workers", default="auto", help="processes (default: one per core)")
     s.add_argument("--limit", type=int, help="only the first N samples")
+    s.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="read a job whose manifest is not complete (an interrupted run), saying so",
+    )
     s.add_argument(
         "--strict",
         action="store_true",
@@ -213,12 +219,17 @@ def run_sim(args: argparse.Namespace) -> int:
         return _fail("sim", f"--workers {args.workers!r} is not a number or 'auto'")
     if workers < 1 or (args.limit is not None and args.limit < 1):
         return _fail("sim", "--workers and --limit must be at least 1")
-    from tcgen.shards import ShardError
+    from tcgen.shards import DatasetError
 
     spec = args.shards.split(",") if "," in args.shards else args.shards
     try:
-        tasks = tasks_of(spec, args.limit)
-    except (FileNotFoundError, ValueError, ShardError) as e:
+        tasks = tasks_of(
+            spec,
+            args.limit,
+            args.allow_incomplete,
+            lambda m: print(f"tcrobot sim: warning: {m}", file=sys.stderr),
+        )
+    except (FileNotFoundError, ValueError, DatasetError) as e:
         return _fail("sim", e)
     start = time.perf_counter()
     rows = run_trials(
@@ -241,6 +252,14 @@ def run_sim(args: argparse.Namespace) -> int:
     args.out.with_suffix(".md").write_text(table)
     print(table, end="")
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+    errors = [e for run in result_runs for e in run["errors"]]
+    if errors:
+        first = errors[0]
+        return _fail(
+            "sim",
+            f"{len(errors)} trial(s) not run, listed under errors in {args.out}; the first: "
+            f"{first['shard']} scene {first['scene_index']}: {first['error']}",
+        )
     return 0
 
 

@@ -14,12 +14,14 @@ import os
 import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
 from tcgen import GeneratorConfig, Sample
 from tcgen.generate import generate_scene
-from tcgen.shards import ShardReader, resolve_shards
+from tcgen.shards import DatasetError, ShardReader, resolve_shards
 
 from .grasp import Gripper
 from .perception import PerceptionError
@@ -131,13 +133,28 @@ def _run(task: tuple[str, int]) -> list[dict[str, Any]]:
     if _STATE is None:
         assert _SETTINGS is not None
         _STATE = _Worker(*_SETTINGS)
-    return _STATE.run(*task)
+    try:
+        return _STATE.run(*task)
+    except (DatasetError, KeyError) as e:  # a corrupt or missing sample: the rest go on
+        return _error_rows(task, _STATE.sources, str(e).strip("'\""))
 
 
-def tasks_of(shards: str | Sequence[str], limit: int | None = None) -> list[tuple[str, int]]:
-    """(shard path, scene index) of every sample, in shard and scene order."""
+def _error_rows(task: tuple[str, int], sources: Sequence[str], error: str) -> list[dict[str, Any]]:
+    """The rows of a sample that could not be tried, one per source, as the report lists them."""
+    shard, k = task
+    return [{"shard": shard, "scene_index": k, "source": s, "error": error} for s in sources]
+
+
+def tasks_of(
+    shards: str | Sequence[str],
+    limit: int | None = None,
+    allow_incomplete: bool = False,
+    note: Callable[[str], None] | None = None,
+) -> list[tuple[str, int]]:
+    """(shard path, scene index) of every sample, in shard and scene order; an incomplete job
+    is refused (IncompleteJobError) unless `allow_incomplete`, and then `note` is told."""
     out = []
-    for path in resolve_shards(shards):
+    for path in resolve_shards(shards, allow_incomplete=allow_incomplete, note=note):
         with ShardReader(path) as r:
             out += [(str(path), k) for k in r.scene_indices]
     return out[:limit] if limit is not None else out
@@ -153,10 +170,14 @@ def run_trials(
     progress: bool = False,
     device: str = "cpu",
 ) -> list[dict[str, Any]]:
-    """One result row per (sample, source); `workers` > 1 runs spawned processes."""
+    """One result row per (sample, source); `workers` > 1 runs spawned processes.
+
+    A sample that cannot be read (a corrupt chunk) or whose trial raises is an error row, and
+    the others go on, so no failure loses the work done; a worker process that dies ends the
+    pool (concurrent.futures says so, where multiprocessing.Pool would wait forever) and the
+    samples not tried are error rows."""
     gripper = gripper or Gripper()
     settings = (list(sources), gripper, snap_tolerance, strict, device)
-    rows: list[dict[str, Any]] = []
 
     def report(done: int) -> None:
         if progress and (done == len(tasks) or done % max(1, len(tasks) // 10) == 0):
@@ -164,19 +185,28 @@ def run_trials(
 
     if workers <= 1:
         _init(*settings)
+        rows: list[dict[str, Any]] = []
         for k, task in enumerate(tasks, 1):
-            rows += _run(task)
+            try:
+                rows += _run(task)
+            except Exception as e:
+                rows += _error_rows(task, sources, f"{type(e).__name__}: {e}")
             report(k)
         return rows
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=_init, initargs=settings) as pool:
-        done = 0
-        for done, result in enumerate(pool.imap(_run, tasks, chunksize=1), 1):
-            rows += result
+    results: list[list[dict[str, Any]] | None] = [None] * len(tasks)
+    with ProcessPoolExecutor(workers, ctx, initializer=_init, initargs=settings) as pool:
+        futures = {pool.submit(_run, task): i for i, task in enumerate(tasks)}
+        for done, future in enumerate(as_completed(futures), 1):
+            i = futures[future]
+            try:
+                results[i] = future.result()
+            except BrokenProcessPool:
+                results[i] = _error_rows(tasks[i], sources, "a worker process died on it")
+            except Exception as e:
+                results[i] = _error_rows(tasks[i], sources, f"{type(e).__name__}: {e}")
             report(done)
-    if done != len(tasks):  # a StopIteration raised in a worker ends imap early, silently
-        raise RuntimeError(f"tcrobot sim: only {done} of {len(tasks)} samples came back")
-    return rows
+    return [row for result in results for row in result or []]
 
 
 def _rate(rows: list[dict[str, Any]]) -> dict[str, Any]:

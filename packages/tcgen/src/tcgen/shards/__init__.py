@@ -7,9 +7,10 @@ This is the one API other packages read datasets through:
         sample.parts_depth                      # (H, W) uint16 millimetres
 """
 
-from .errors import DatasetError, ManifestError, ShardError
+from .errors import DatasetError, IncompleteJobError, ManifestError, ShardError
 from .manifest import MANIFEST_NAME, Manifest, ShardEntry, plan_shards
 from .reader import (
+    IncompleteJobWarning,
     ShardReader,
     ShardSet,
     open_shards,
@@ -37,6 +38,8 @@ __all__ = [
     "TOPICS",
     "DatasetError",
     "EncodedSample",
+    "IncompleteJobError",
+    "IncompleteJobWarning",
     "Manifest",
     "ManifestError",
     "ShardEntry",

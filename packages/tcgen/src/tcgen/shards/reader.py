@@ -17,9 +17,10 @@ import json
 import os
 import re
 import struct
+import warnings
 import zlib
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,11 +41,12 @@ from mcap.records import (
 )
 
 from ..sample import SCHEMA_VERSION, Sample
-from .errors import ManifestError, ShardError
+from .errors import IncompleteJobError, ManifestError, ShardError
 from .manifest import MANIFEST_NAME, Manifest, ShardEntry
 from .schemas import IMAGE_TOPICS, METADATA_NAME, SCHEMAS, TOPIC_BY_ID, TOPICS, decode_image
 from .writer import MAGIC
 
+Note = Callable[[str], None] | None  # told when an allowed incomplete job is read
 FOOTER_LEN = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
 _SUMMARY_RECORDS = {
     Opcode.SCHEMA: Schema,
@@ -320,9 +322,16 @@ def _natural(path: Path) -> list[Any]:
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(path))]
 
 
-def _shards_in_dir(d: Path) -> list[Path]:
+def _shards_in_dir(d: Path, allow_incomplete: bool, note: Note) -> list[Path]:
     manifest = Manifest.load(d)
     if manifest is not None:
+        if not manifest.complete:
+            error = IncompleteJobError(d / MANIFEST_NAME, manifest.done, manifest.n)
+            if not allow_incomplete:
+                raise error
+            (note or _warn)(
+                f"{d}: reading an incomplete job, {manifest.done} of its {manifest.n} samples"
+            )
         paths = [d / e.name for e in manifest.shards]
         missing = [p for p in paths if not p.exists()]
         if missing:
@@ -331,13 +340,31 @@ def _shards_in_dir(d: Path) -> list[Path]:
     return sorted((p for p in d.glob("*.mcap") if not p.name.startswith(".")), key=_natural)
 
 
-def resolve_shards(spec: str | Path | Sequence[str | Path]) -> list[Path]:
+def _warn(message: str) -> None:
+    warnings.warn(message, IncompleteJobWarning, stacklevel=4)
+
+
+class IncompleteJobWarning(UserWarning):
+    """An incomplete job is being read because the caller allowed it."""
+
+
+def resolve_shards(
+    spec: str | Path | Sequence[str | Path],
+    *,
+    allow_incomplete: bool = False,
+    note: Note = None,
+) -> list[Path]:
     """Shard paths for a file, a directory (its shards in scene order, per its manifest when it
-    has one), a glob, or a list of any of these; FileNotFoundError if nothing matches."""
+    has one), a glob, or a list of any of these; FileNotFoundError if nothing matches.
+
+    A job directory whose manifest is not complete raises IncompleteJobError (listed and
+    expected sample counts) unless `allow_incomplete`; then `note` (default: a warning) is
+    told, so the reader says it works on part of a job."""
     if isinstance(spec, Sequence) and not isinstance(spec, str | bytes):
         out: list[Path] = []
         for item in spec:
-            out.extend(p for p in resolve_shards(item) if p not in out)
+            found = resolve_shards(item, allow_incomplete=allow_incomplete, note=note)
+            out.extend(p for p in found if p not in out)
         if not out:
             raise FileNotFoundError(f"no shards in {list(map(str, spec))!r}")
         return out
@@ -345,13 +372,13 @@ def resolve_shards(spec: str | Path | Sequence[str | Path]) -> list[Path]:
     if path.is_file():
         return [path]
     if path.is_dir():
-        found = _shards_in_dir(path)
+        found = _shards_in_dir(path, allow_incomplete, note)
     else:
         found = []
         for m in sorted(globmod.glob(str(spec), recursive=True), key=_natural):
             p = Path(m)
             if p.is_dir():
-                found.extend(_shards_in_dir(p))
+                found.extend(_shards_in_dir(p, allow_incomplete, note))
             elif p.is_file() and not p.name.startswith("."):
                 found.append(p)
     if not found:
@@ -418,14 +445,17 @@ class ShardSet:
         self.close()
 
 
-def open_shards(spec: str | Path | Sequence[str | Path]) -> ShardSet:
-    """A `ShardSet` over whatever `resolve_shards` finds."""
-    return ShardSet(resolve_shards(spec))
+def open_shards(
+    spec: str | Path | Sequence[str | Path], *, allow_incomplete: bool = False, note: Note = None
+) -> ShardSet:
+    """A `ShardSet` over whatever `resolve_shards` finds (an incomplete job only if allowed)."""
+    return ShardSet(resolve_shards(spec, allow_incomplete=allow_incomplete, note=note))
 
 
 def read_sample(path: str | Path, scene_index: int) -> Sample:
-    """One sample by scene index from a shard, a job directory or a glob."""
-    with open_shards(path) as s:
+    """One sample by scene index from a shard, a job directory or a glob; a job need not be
+    complete (the sample is there, or it is a KeyError)."""
+    with open_shards(path, allow_incomplete=True, note=lambda _: None) as s:
         return s.get(scene_index)
 
 

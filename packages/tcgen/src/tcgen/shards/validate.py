@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +131,11 @@ def inspect(spec: str | Path, quick: bool = False) -> Report:
                 "again to finish it"
             )
     else:
+        if path.is_dir():
+            report.problems.append(
+                f"{path}: no {MANIFEST_NAME}, so nothing says which shards the job has or "
+                "whether it finished"
+            )
         try:
             shards = resolve_shards(spec)
         except (FileNotFoundError, DatasetError) as e:
@@ -143,4 +149,22 @@ def inspect(spec: str | Path, quick: bool = False) -> Report:
             report.problems.append(str(e))
         except FileNotFoundError as e:
             report.problems.append(f"{p}: missing ({e})")
+    if report.manifest is None:
+        gaps = report.problems if path.is_dir() else report.warnings
+        gaps += [f"{path}: {gap}" for gap in _gaps(seen)]
     return report
+
+
+def _gaps(seen: dict[tuple[int, int], Path]) -> list[str]:
+    """'scenes a..b (seed s) are in no shard' for each hole between the scenes found: a shard
+    missing from the middle of a job that has no manifest to say so."""
+    by_seed: dict[int, list[int]] = {}
+    for seed, k in seen:
+        by_seed.setdefault(seed, []).append(k)
+    out = []
+    for seed, ks in sorted(by_seed.items()):
+        ks.sort()
+        for a, b in pairwise(ks):
+            if b > a + 1:
+                out.append(f"scenes {a + 1}..{b - 1} (seed {seed}) are in no shard")
+    return out
