@@ -33,7 +33,8 @@ def slow(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 
 
 def scenes(job_dir: Path) -> list[int]:
-    with open_shards(job_dir) as s:
+    """Scenes of the listed shards, of a cancelled job too."""
+    with open_shards(job_dir, allow_incomplete=True, note=lambda _: None) as s:
         return [x.scene_index for x in s]
 
 

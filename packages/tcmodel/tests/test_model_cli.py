@@ -294,3 +294,34 @@ def test_an_incomplete_job_is_refused_unless_allowed(trained_ckpt, tmp_path, cap
     assert "reading an incomplete job, 8 of its 12 samples" in capsys.readouterr().err
     if command == "eval":
         assert json.loads(out.read_text())["samples"] == 8
+
+
+def _flip_tensor_bytes(path, count: int = 64) -> None:
+    """Flip `count` bytes in the middle of the largest tensor stored in a torch zip checkpoint:
+    torch loads such a file without a complaint."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        info = max((i for i in z.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    data = bytearray(path.read_bytes())
+    name_len, extra_len = int.from_bytes(data[info.header_offset + 26 : info.header_offset + 28],
+                                         "little"), int.from_bytes(
+        data[info.header_offset + 28 : info.header_offset + 30], "little")  # fmt: skip
+    start = info.header_offset + 30 + name_len + extra_len + info.file_size // 2
+    for i in range(start, start + count):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_a_checkpoint_with_flipped_bytes_is_refused(trained_ckpt, val_dir, tmp_path, capsys):
+    import torch
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(trained_ckpt.read_bytes())
+    _flip_tensor_bytes(bad)
+    torch.load(bad, weights_only=True)  # torch itself notices nothing
+    out = tmp_path / "report.json"
+    assert main(["eval", "--shards", str(val_dir), "--ckpt", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad} is corrupt: its tensors do not match the sha256" in err
+    assert "Traceback" not in err and not out.exists()

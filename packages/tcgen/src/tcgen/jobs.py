@@ -32,7 +32,9 @@ from typing import Any
 
 from .config import GeneratorConfig
 from .sample import SCHEMA_VERSION, Sample
+from .shards.errors import ShardError
 from .shards.manifest import Manifest, ShardEntry, plan_shards
+from .shards.reader import verify
 from .shards.writer import (
     DEFAULT_ZSTD_LEVEL,
     EncodedSample,
@@ -463,11 +465,12 @@ def open_job_dir(
         job.clean()
         kept = []
         for entry in manifest.shards:
-            p = out / entry.name
-            if p.exists() and p.stat().st_size == entry.bytes:
+            try:  # size and sha256: a flipped byte in a finished shard must not be kept
+                verify(out / entry.name, entry)
                 kept.append(entry)
-            elif log:
-                log(f"{p} is missing or has the wrong size; generating it again")
+            except ShardError as e:
+                if log:
+                    log(f"{e}; generating it again")
         manifest.shards = kept
         manifest.save(out)
         done = {entry.name for entry in kept}

@@ -3,12 +3,19 @@
 Written to a temporary name and renamed, so a checkpoint that exists is complete. Loading checks
 that the file is a tcmodel checkpoint and, where asked, of the expected variant, with a message
 that says what is wrong rather than a key error deep in `load_state_dict`.
+
+torch's zip format does not check the tensors' bytes: a checkpoint with flipped bytes loads and
+predicts garbage. So a checkpoint (version 2) carries the sha256 of all its tensors, names,
+dtypes and shapes included, and loading recomputes it. Version 1 files, written before, have
+none and load unchecked.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +24,9 @@ import torch
 from .config import ConfigError, ModelConfig
 
 FORMAT = "tcmodel-checkpoint"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)  # 1: no tensor sha256
+DIGEST_KEY = "tensors_sha256"
 
 
 class CheckpointError(ValueError):
@@ -29,9 +38,31 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": FORMAT, "version": VERSION, **state}, tmp)
+    state = {k: v for k, v in state.items() if k not in ("format", "version", DIGEST_KEY)}
+    digest = tensors_sha256(state)
+    torch.save({"format": FORMAT, "version": VERSION, **state, DIGEST_KEY: digest}, tmp)
     os.replace(tmp, path)
     return path
+
+
+def tensors_sha256(state: Any) -> str:
+    """sha256 over every tensor in a (nested) checkpoint dict: key path, dtype, shape, bytes."""
+    h = hashlib.sha256()
+    _feed(h, state, "")
+    return h.hexdigest()
+
+
+def _feed(h: Any, obj: Any, key: str) -> None:
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous()
+        h.update(f"{key}:{t.dtype}:{tuple(t.shape)}\n".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    elif isinstance(obj, Mapping):
+        for k in sorted(obj, key=str):
+            _feed(h, obj[k], f"{key}/{k}")
+    elif isinstance(obj, list | tuple):
+        for i, v in enumerate(obj):
+            _feed(h, v, f"{key}/{i}")
 
 
 def read_checkpoint(path: str | Path, variant: str | None = None) -> dict[str, Any]:
@@ -45,11 +76,17 @@ def read_checkpoint(path: str | Path, variant: str | None = None) -> dict[str, A
         raise CheckpointError(f"{path} is not a readable tcmodel checkpoint: {e}") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a tcmodel checkpoint")
-    if ckpt.get("version") != VERSION:
+    if ckpt.get("version") not in READS:
         raise CheckpointError(
             f"{path} is checkpoint format version {ckpt.get('version')}; "
-            f"this tcmodel reads {VERSION}"
+            f"this tcmodel reads {', '.join(map(str, READS))}"
         )
+    if ckpt["version"] >= 2:
+        body = {k: v for k, v in ckpt.items() if k not in ("format", "version", DIGEST_KEY)}
+        if ckpt.get(DIGEST_KEY) != tensors_sha256(body):
+            raise CheckpointError(
+                f"{path} is corrupt: its tensors do not match the sha256 it was saved with"
+            )
     try:
         cfg = ModelConfig.from_dict(ckpt["model_config"])
     except (ConfigError, KeyError, TypeError) as e:

@@ -23,6 +23,7 @@ from ..shards import DatasetError, Manifest, ShardEntry
 from ..version import __version__
 from . import errors
 from .auth import BearerAuth
+from .integrity import ShardVerifier
 from .metrics import Metrics
 from .models import Created, JobRequest, JobStatus, ShardOut, job_status, parse_config
 from .scheduler import Backend, Scheduler
@@ -61,6 +62,7 @@ def create_app(settings: Settings) -> FastAPI:
     settings.jobs_dir.mkdir(parents=True, exist_ok=True)
     store = JobStore(settings.data_dir)
     metrics = Metrics()
+    verifier = ShardVerifier()
     scheduler = Scheduler(
         store,
         settings.jobs_dir,
@@ -151,13 +153,16 @@ def create_app(settings: Settings) -> FastAPI:
     )
     def download_shard(job_id: str, name: str) -> FileResponse:
         """One shard file, streamed, with Content-Length, range requests and its sha256 in
-        `X-Sha256`. Only names the job's manifest lists are served."""
+        `X-Sha256`. Only names the job's manifest lists are served, and only while the file's
+        size and sha256 are the manifest's (409 if damaged, 410 if gone)."""
         job = get_job(job_id)
         entry = manifest_entries(job).get(name)
         if entry is None:
             raise errors.ApiError(404, f"job {job_id} has no shard {name!r}", "name")
+        path = scheduler.job_dir(job.id) / entry.name
+        verifier.check(path, entry, job.id)
         return FileResponse(
-            scheduler.job_dir(job.id) / entry.name,
+            path,
             media_type=SHARD_MEDIA_TYPE,
             filename=entry.name,
             headers={"X-Sha256": entry.sha256},
