@@ -16,6 +16,7 @@ and replaced if they die; a sample that kills two workers fails the job.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import importlib
 import multiprocessing as mp
@@ -33,7 +34,7 @@ from typing import Any
 from .config import GeneratorConfig
 from .sample import SCHEMA_VERSION, Sample
 from .shards.errors import ShardError
-from .shards.manifest import Manifest, ShardEntry, plan_shards
+from .shards.manifest import Manifest, ShardEntry, shard_count
 from .shards.reader import verify
 from .shards.writer import (
     DEFAULT_ZSTD_LEVEL,
@@ -60,6 +61,28 @@ class JobError(RuntimeError):
 
 class JobMismatchError(JobError):
     """The directory already holds a different job (config, seed, n, shard size or version)."""
+
+
+class DiskFullError(JobError):
+    """The job directory's file system is full: finished shards stay listed and valid, and the
+    job resumes once there is room."""
+
+
+@contextlib.contextmanager
+def _writing(out: Path) -> Iterator[None]:
+    """Turn an OSError while writing into the job into a JobError naming it (DiskFullError for
+    a full disk or quota), instead of a traceback and an 'internal error'."""
+    try:
+        yield
+    except OSError as e:
+        where = e.filename or out
+        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise DiskFullError(
+                f"no space left on the device writing {where}; the shards finished so far are "
+                "kept: free some space, then resume the job (the same `tcgen shard` command, "
+                "or POST /v1/jobs/{id}/retry)"
+            ) from e
+        raise JobError(f"cannot write {where}: {e.strerror or e}") from e
 
 
 @dataclass(frozen=True)
@@ -407,7 +430,6 @@ class JobDir:
 
     out: Path
     manifest: Manifest
-    todo: list[tuple[str, int, int]]  # (name, first, last) of the shards still to write
     shards_total: int
     kept: int  # samples in shards kept from an earlier run
     started: float = field(default_factory=time.monotonic)
@@ -415,6 +437,17 @@ class JobDir:
     @property
     def metadata(self) -> dict[str, str]:
         return shard_metadata(self.manifest.config, self.manifest.seed)
+
+    @property
+    def remaining(self) -> int:
+        """Samples still to generate (kept shards are whole shards of this job's plan)."""
+        return self.manifest.n - self.kept
+
+    def todo(self) -> Iterator[tuple[str, int, int]]:
+        """(name, first, last) of the shards still to write, in scene order, lazily: memory
+        does not grow with the job's size."""
+        done = {e.name for e in self.manifest.shards}
+        return (s for s in self.manifest.plan() if s[0] not in done)
 
     def record(self, name: str, info: ShardInfo) -> None:
         """List a shard that is complete on disk (fsynced and renamed) and save the manifest."""
@@ -461,7 +494,7 @@ def open_job_dir(
         except BlockingIOError:
             raise JobError(f"{out} is being written by another process") from None
         manifest = _existing(out, want) or want
-        job = JobDir(out, manifest, [], len(plan_shards(want.n, want.shard_size)), 0)
+        job = JobDir(out, manifest, shard_count(want.n, want.shard_size), 0)
         job.clean()
         kept = []
         for entry in manifest.shards:
@@ -472,9 +505,8 @@ def open_job_dir(
                 if log:
                     log(f"{e}; generating it again")
         manifest.shards = kept
-        manifest.save(out)
-        done = {entry.name for entry in kept}
-        job.todo = [s for s in plan_shards(want.n, want.shard_size) if s[0] not in done]
+        with _writing(out):
+            manifest.save(out)
         job.kept = manifest.done
         yield job
     finally:
@@ -518,7 +550,10 @@ def _run_local(
     zstd_level: int,
 ) -> JobResult:
     out, manifest = job.out, job.manifest
-    scenes = deque(k for _, first, last in job.todo for k in range(first, last + 1))
+    todo = job.todo()
+    shard = next(todo, None)
+    remaining = job.remaining  # samples not yet submitted
+    scenes = (k for _, first, last in job.todo() for k in range(first, last + 1))
     generated = 0
     backend: LocalBackend | None = None
 
@@ -526,7 +561,7 @@ def _run_local(
         if progress:
             progress(job.progress(generated, backend.restarts if backend else 0))
 
-    if not job.todo:
+    if shard is None:
         report()
         return JobResult("succeeded", manifest, out, 0, time.monotonic() - job.started)
 
@@ -534,13 +569,11 @@ def _run_local(
     metadata = job.metadata
     workers = budget()
     backend = LocalBackend(
-        min(workers, len(scenes)), sample_fn, config, manifest.seed, zstd_level, recycle_after
+        min(workers, remaining), sample_fn, config, manifest.seed, zstd_level, recycle_after
     )
     buffer: dict[int, EncodedSample] = {}
     writer: ShardWriter | None = None
-    shard: tuple[str, int, int] | None = job.todo[0]
-    shard_iter = iter(job.todo[1:])
-    next_k = job.todo[0][1]
+    next_k = shard[1]
     state = "succeeded"
     report()
     try:
@@ -550,27 +583,29 @@ def _run_local(
                 break
             if budget() != workers:
                 workers = budget()
-                backend.resize(max(1, min(workers, len(scenes) + backend.outstanding)))
+                backend.resize(max(1, min(workers, remaining + backend.outstanding)))
             ahead = max(4, backend.n_workers * (PREFETCH + 2))  # bound on samples in memory
-            while scenes and backend.free_slots() and len(buffer) + backend.outstanding < ahead:
-                backend.submit(scenes.popleft())
+            while remaining and backend.free_slots() and len(buffer) + backend.outstanding < ahead:
+                backend.submit(next(scenes))
+                remaining -= 1
             for k, enc in backend.poll(0.2):
                 buffer[k] = enc
                 generated += 1
                 report()
-            while shard is not None and next_k in buffer:
-                if writer is None:
-                    writer = ShardWriter(out / shard[0], metadata)
-                writer.add(buffer.pop(next_k))
-                if next_k == shard[2]:
-                    job.record(shard[0], writer.close())
-                    writer = None
-                    report()
-                    shard = next(shard_iter, None)
-                    if shard is not None:
-                        next_k = shard[1]
-                else:
-                    next_k += 1
+            with _writing(out):
+                while shard is not None and next_k in buffer:
+                    if writer is None:
+                        writer = ShardWriter(out / shard[0], metadata)
+                    writer.add(buffer.pop(next_k))
+                    if next_k == shard[2]:
+                        job.record(shard[0], writer.close())
+                        writer = None
+                        report()
+                        shard = next(todo, None)
+                        if shard is not None:
+                            next_k = shard[1]
+                    else:
+                        next_k += 1
     finally:
         backend.close()
         if writer is not None:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import ipaddress
 import os
 import time
-from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -184,7 +183,8 @@ def _drive(
     from ray.exceptions import RayError, RayTaskError
 
     m = job.manifest
-    todo = deque(job.todo)
+    todo = job.todo()
+    nxt = next(todo, None)
     pending: dict[Any, str] = {}
     generated = 0
     state = "succeeded"
@@ -210,12 +210,13 @@ def _drive(
 
     report()
     try:
-        while todo or pending:
+        while nxt is not None or pending:
             if should_stop and should_stop():
                 state = "cancelled"
                 break
-            while todo and len(pending) < max(1, budget()):
-                name, first, last = todo.popleft()
+            while nxt is not None and len(pending) < max(1, budget()):
+                name, first, last = nxt
+                nxt = next(todo, None)
                 ref = task.remote(
                     str(job.out), name, first, last, m.config, m.seed, sample_fn,
                     zstd_level, job.metadata,

@@ -138,6 +138,18 @@ def create_app(settings: Settings) -> FastAPI:
         assert got is not None
         return status(got)
 
+    @app.post("/v1/jobs/{job_id}/retry", response_model=JobStatus, tags=["jobs"])
+    def retry_job(job_id: str) -> JobStatus:
+        """Queue a failed job again; it resumes from its manifest, keeping the shards it
+        finished (after a full disk has been cleared, say). 409 unless the job is failed."""
+        job = get_job(job_id)
+        got = scheduler.retry(job.id)
+        if got is None:
+            raise errors.ApiError(
+                409, f"job {job_id} is {job.state}, only a failed job is retried", "id"
+            )
+        return status(got)
+
     @app.get("/v1/jobs/{job_id}/shards", response_model=list[ShardOut], tags=["shards"])
     def list_shards(job_id: str) -> list[ShardOut]:
         """The finished shards, in scene order (complete files only, at every moment)."""

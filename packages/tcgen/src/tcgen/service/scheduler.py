@@ -157,6 +157,17 @@ class Scheduler:
                 running.cancel.set()
         return self.store.get(job_id)
 
+    def retry(self, job_id: str) -> Job | None:
+        """Queue a failed job again (it resumes: finished shards are kept); None unless the
+        job is failed."""
+        job = self.store.move(
+            job_id, JobState.QUEUED, only_from=[JobState.FAILED], error=None, finished=None
+        )
+        if job is not None:
+            log.info("job %s: retried", job_id)
+            self._wake.set()
+        return job
+
     def live(self, job_id: str) -> tuple[Progress | None, int]:
         """A running job's latest progress and its share of the workers (None, 0 otherwise)."""
         with self._lock:

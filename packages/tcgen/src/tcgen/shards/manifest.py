@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -142,14 +143,20 @@ class Manifest:
         os.replace(tmp, path)
         fsync_dir(path.parent)
 
-    def plan(self) -> list[tuple[str, int, int]]:
-        """(name, first, last) of every shard the job has when complete."""
+    def plan(self) -> Iterator[tuple[str, int, int]]:
+        """(name, first, last) of every shard the job has when complete, lazily."""
         return plan_shards(self.n, self.shard_size)
 
 
-def plan_shards(n: int, shard_size: int) -> list[tuple[str, int, int]]:
-    """Shard i holds scenes [i * shard_size, min((i + 1) * shard_size, n) - 1]."""
-    return [
-        (SHARD_PATTERN.format(i), first, min(first + shard_size, n) - 1)
-        for i, first in enumerate(range(0, n, shard_size))
-    ]
+def plan_shards(n: int, shard_size: int) -> Iterator[tuple[str, int, int]]:
+    """Shard i holds scenes [i * shard_size, min((i + 1) * shard_size, n) - 1].
+
+    A generator, never a list: a job of 10^12 samples has 10^10 shards, and planning them all
+    up front took gigabytes before the first sample."""
+    for i, first in enumerate(range(0, n, shard_size)):
+        yield SHARD_PATTERN.format(i), first, min(first + shard_size, n) - 1
+
+
+def shard_count(n: int, shard_size: int) -> int:
+    """How many shards `plan_shards` yields, without yielding them."""
+    return -(-n // shard_size)

@@ -9,6 +9,7 @@ plain MCAP that any reader opens.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -271,7 +272,8 @@ class ShardWriter:
         if self._closed:
             return
         self._closed = True
-        self._file.close()
+        with contextlib.suppress(OSError):  # flushing a full disk's buffer fails again
+            self._file.close()
         self.tmp_path.unlink(missing_ok=True)
 
     def __enter__(self) -> ShardWriter:
