@@ -325,3 +325,57 @@ def test_a_checkpoint_with_flipped_bytes_is_refused(trained_ckpt, val_dir, tmp_p
     err = capsys.readouterr().err
     assert f"{bad} is corrupt: its tensors do not match the sha256" in err
     assert "Traceback" not in err and not out.exists()
+
+
+def test_a_checkpoint_of_the_wrong_shapes_is_named(trained_ckpt, val_dir, tmp_path, capsys):
+    from tcmodel.checkpoint import read_checkpoint, save_checkpoint
+
+    ckpt = read_checkpoint(trained_ckpt)
+    name, tensor = next((k, v) for k, v in ckpt["model"].items() if v.ndim == 4)
+    weights = {**ckpt["model"], name: tensor[..., :3, :3].clone()}  # a smaller kernel
+    bad = save_checkpoint(
+        tmp_path / "shapes.pt", {"model_config": ckpt["model_config"], "model": weights}
+    )
+    out = tmp_path / "report.json"
+    assert main(["eval", "--shards", str(val_dir), "--ckpt", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "do not fit a tc-grcnn-sr model" in err and f"e.g. {name} is" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--device", "bogus"], "'bogus' is not a device"),
+        (["--device", "cuda:7"], "'cuda:7':"),
+        (["--limit", "-5"], "-5 is not at least 1"),
+        (["--limit", "0"], "0 is not at least 1"),
+    ],
+)
+def test_eval_refuses_bad_arguments_before_work(
+    trained_ckpt, val_dir, tmp_path, capsys, extra, message
+):
+    out = tmp_path / "report.json"
+    argv = ["eval", "--shards", str(val_dir), "--ckpt", str(trained_ckpt), "--out", str(out)]
+    with pytest.raises(SystemExit) as e:
+        main([*argv, *extra])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_eval_checks_its_out_before_evaluating(trained_ckpt, val_dir, tmp_path, capsys):
+    """An --out under a file: refused at once, where it was found after the whole evaluation."""
+    import time
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out = blocker / "report.json"
+    argv = ["eval", "--shards", str(val_dir), "--ckpt", str(trained_ckpt), "--out", str(out)]
+    started = time.monotonic()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write {out}" in err and "Traceback" not in err
+    assert "TC-GRCNN" not in capsys.readouterr().out  # no table: nothing was evaluated
+    assert time.monotonic() - started < 5
+    assert main([*argv[:-1], str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err

@@ -125,6 +125,15 @@ def build_model(ckpt: dict[str, Any]) -> torch.nn.Module:
     from .model import TCGRCNN
 
     model = TCGRCNN(ckpt["config"])
+    have = model.state_dict()
+    wrong = [k for k, v in ckpt["model"].items() if k in have and tuple(v.shape) != have[k].shape]
+    if wrong:
+        k = wrong[0]
+        raise CheckpointError(
+            f"checkpoint weights do not fit a {ckpt['config'].variant} model "
+            f"({ckpt['config'].preset} preset): {len(wrong)} of other shapes, e.g. {k} is "
+            f"{tuple(ckpt['model'][k].shape)} in the file, {tuple(have[k].shape)} in the model"
+        )
     missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
     if missing or unexpected:
         raise CheckpointError(

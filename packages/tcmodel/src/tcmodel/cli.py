@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from .arguments import OutputError, check_writable, device_name, device_or_auto, positive_int
 from .config import PRESETS, VARIANTS, ConfigError
 
 
@@ -40,7 +41,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="read a job whose manifest is not complete (an interrupted run), saying so",
     )
-    p.add_argument("--device", default="auto", help="auto, cpu, cuda")
+    p.add_argument("--device", default="auto", type=device_or_auto, help="auto, cpu, cuda")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_train)
 
@@ -84,8 +85,8 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--shards", required=True, nargs="+")
     p.add_argument("--ckpt", required=True, nargs="+", type=Path, help="one or more checkpoints")
     p.add_argument("--out", required=True, type=Path, help="REPORT.json")
-    p.add_argument("--limit", type=int, help="at most this many samples")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--limit", type=positive_int, help="at most this many samples")
+    p.add_argument("--device", default="cpu", type=device_name, help="cpu (default), cuda")
     p.add_argument(
         "--allow-incomplete",
         action="store_true",
@@ -97,6 +98,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
 def _eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate_checkpoint, markdown_table
 
+    check_writable(args.out)  # now, not after the whole evaluation
+    if len(args.ckpt) > 1:
+        check_writable(args.out.with_suffix(".md"))
     reports = [
         evaluate_checkpoint(c, args.shards, args.limit, args.device, args.allow_incomplete)
         for c in args.ckpt
@@ -120,7 +124,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--shard", required=True, type=Path)
     p.add_argument("--index", required=True, type=int, help="scene index in the shard")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default="cpu", type=device_name, help="cpu (default), cuda")
     p.set_defaults(func=_predict)
 
 
@@ -183,7 +187,15 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (CheckpointError, DataError, DatasetError, TrainError, ConfigError, LookupError) as e:
+    except (
+        CheckpointError,
+        DataError,
+        DatasetError,
+        TrainError,
+        ConfigError,
+        LookupError,
+        OutputError,
+    ) as e:
         print(f"tcmodel {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
