@@ -10,6 +10,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from .echo import ECHO_LIMIT, echo
+
 CAMERA_PRESETS: dict[str, dict[str, float]] = {
     # fx, fy, cx, cy at the sensor's native depth resolution
     "kinect_v1": {"width": 640, "height": 480, "fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5},
@@ -49,7 +51,7 @@ class GeneratorConfig:
             raise ConfigError("parts", f"{lo}-{hi} is not a range within {MIN_PARTS}-{MAX_PARTS}")
         if self.camera not in CAMERA_PRESETS:
             raise ConfigError(
-                "camera", f"unknown camera {self.camera!r}; one of {', '.join(CAMERA_PRESETS)}"
+                "camera", f"unknown camera {echo(self.camera)}; one of {', '.join(CAMERA_PRESETS)}"
             )
         if self.resolution is not None:
             w, h = self.resolution
@@ -59,11 +61,11 @@ class GeneratorConfig:
                 )
         if self.noise not in NOISE_MODELS:
             raise ConfigError(
-                "noise", f"unknown noise model {self.noise!r}; one of {', '.join(NOISE_MODELS)}"
+                "noise", f"unknown noise model {echo(self.noise)}; one of {', '.join(NOISE_MODELS)}"
             )
         if self.renderer not in RENDERERS:
             raise ConfigError(
-                "renderer", f"unknown renderer {self.renderer!r}; one of {', '.join(RENDERERS)}"
+                "renderer", f"unknown renderer {echo(self.renderer)}; one of {', '.join(RENDERERS)}"
             )
         if not 0.0 <= self.margin < 1.0:
             raise ConfigError("margin", f"{self.margin} is outside [0, 1)")
@@ -89,7 +91,8 @@ class GeneratorConfig:
         for key in d:
             if key not in known:
                 raise ConfigError(
-                    key, f"unknown config key; known keys: {', '.join(sorted(known))}"
+                    str(key)[:ECHO_LIMIT],
+                    f"unknown config key; known keys: {', '.join(sorted(known))}",
                 )
         kw = dict(d)
         try:
@@ -111,11 +114,10 @@ def parse_parts(value: Any) -> tuple[int, int]:
         try:
             return int(lo), int(hi or lo)
         except ValueError:
-            raise ConfigError("parts", f"{value!r} is not a range like 3-6") from None
-    if isinstance(value, int):
+            raise ConfigError("parts", f"{echo(value)} is not a range like 3-6") from None
+    if _is_int(value):
         return value, value
-    lo, hi = value
-    return int(lo), int(hi)
+    return _two_ints("parts", value)
 
 
 def parse_resolution(value: Any) -> tuple[int, int]:
@@ -127,6 +129,17 @@ def parse_resolution(value: Any) -> tuple[int, int]:
                 raise ValueError
             return int(w), int(h)
         except ValueError:
-            raise ConfigError("resolution", f"{value!r} is not WIDTHxHEIGHT") from None
-    w, h = value
-    return int(w), int(h)
+            raise ConfigError("resolution", f"{echo(value)} is not WIDTHxHEIGHT") from None
+    return _two_ints("resolution", value)
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _two_ints(field: str, value: Any) -> tuple[int, int]:
+    """A pair given as a list must be two integers: [3.5, 4] or ["320", "240"] is refused, not
+    truncated or converted (the docs promise JSON integers)."""
+    if not isinstance(value, list | tuple) or len(value) != 2 or not all(map(_is_int, value)):
+        raise ConfigError(field, f"{echo(value)} is not two integers")
+    return int(value[0]), int(value[1])

@@ -37,6 +37,14 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--insecure", action="store_true", help="allow a non-loopback address without a token"
     )
+    p.add_argument(
+        "--allowed-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a Host name to answer besides localhost and loopback addresses (repeatable); "
+        "on a loopback address any other Host is refused, against DNS rebinding",
+    )
     p.add_argument("--recycle-after", default="500", help="samples per worker before a fresh one")
     p.add_argument(
         "--log-level", default="info", choices=LOG_LEVELS, help="log level (default info)"
@@ -70,12 +78,26 @@ def parse_args(args: argparse.Namespace) -> dict[str, Any]:
         check_listen(args.host, token, args.insecure)
     except ValueError as e:
         raise UsageError("--host", str(e)) from None
+    for name in args.allowed_host:
+        if not name or any(c.isspace() or c in "/:@" for c in name):
+            raise UsageError("--allowed-host", f"{name!r} is not a host name (no port, no scheme)")
     return {
         "port": port,
         "workers": workers,
         "token": token,
+        "allowed_hosts": allowed_hosts(args.host, args.allowed_host),
         "recycle_after": positive("--recycle-after", args.recycle_after),
     }
+
+
+def allowed_hosts(host: str, extra: list[str]) -> frozenset[str] | None:
+    """The Host names to accept besides loopback ones; None (no check) for a non-loopback
+    address without --allowed-host, where clients reach it by whatever name routes there."""
+    from ..service.auth import is_loopback
+
+    if not (is_loopback(host) or extra):
+        return None
+    return frozenset(h.lower() for h in extra)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
         data_dir=args.data,
         backend=backend,
         token=opts["token"],
+        allowed_hosts=opts["allowed_hosts"],
         sample_fn=args.sample_fn or DEFAULT_SAMPLE_FN,
         recycle_after=opts["recycle_after"],
     )

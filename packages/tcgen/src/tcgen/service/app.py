@@ -18,11 +18,13 @@ from fastapi import FastAPI, Query, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, PlainTextResponse
 
+from ..echo import echo
 from ..jobs import DEFAULT_RECYCLE_AFTER, DEFAULT_SAMPLE_FN
 from ..shards import DatasetError, Manifest, ShardEntry
 from ..version import __version__
 from . import errors
 from .auth import BearerAuth
+from .guards import BodyLimit, HostCheck
 from .integrity import ShardVerifier
 from .metrics import Metrics
 from .models import Created, JobRequest, JobStatus, ShardOut, job_status, parse_config
@@ -45,6 +47,8 @@ class Settings:
     data_dir: Path
     backend: Backend
     token: str | None = None
+    # Host names the server answers to besides its loopback ones; None: no Host check
+    allowed_hosts: frozenset[str] | None = None
     sample_fn: str = DEFAULT_SAMPLE_FN
     recycle_after: int = DEFAULT_RECYCLE_AFTER
 
@@ -89,13 +93,17 @@ def create_app(settings: Settings) -> FastAPI:
         lifespan=lifespan,
     )
     errors.install(app)
+    # the last added runs first: the Host check, then the token, then the body cap
+    app.add_middleware(BodyLimit)  # type: ignore[arg-type]
     if settings.token:
         app.add_middleware(BearerAuth, token=settings.token)  # type: ignore[arg-type]
+    if settings.allowed_hosts is not None:
+        app.add_middleware(HostCheck, allowed=settings.allowed_hosts)  # type: ignore[arg-type]
 
     def get_job(job_id: str) -> Job:
         job = store.get(job_id) if JOB_ID.fullmatch(job_id) else None
         if job is None:
-            raise errors.ApiError(404, f"no job {job_id!r}", "id")
+            raise errors.ApiError(404, f"no job {echo(job_id)}", "id")
         return job
 
     def status(job: Job) -> JobStatus:
@@ -170,7 +178,7 @@ def create_app(settings: Settings) -> FastAPI:
         job = get_job(job_id)
         entry = manifest_entries(job).get(name)
         if entry is None:
-            raise errors.ApiError(404, f"job {job_id} has no shard {name!r}", "name")
+            raise errors.ApiError(404, f"job {job_id} has no shard {echo(name)}", "name")
         path = scheduler.job_dir(job.id) / entry.name
         verifier.check(path, entry, job.id)
         return FileResponse(

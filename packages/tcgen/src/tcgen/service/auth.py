@@ -57,12 +57,17 @@ class BearerAuth:
 
     def __init__(self, app: ASGIApp, token: str) -> None:
         self.app = app
-        self.expected = f"Bearer {token}".encode()
+        self.expected = token.encode()
 
     async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
         if scope["type"] == "http" and scope["path"] not in OPEN_PATHS:
             got = dict(scope.get("headers") or []).get(b"authorization", b"")
-            if not hmac.compare_digest(got, self.expected):
+            scheme, _, credentials = got.strip().partition(b" ")
+            # the scheme is case-insensitive (RFC 9110 11.1): "bearer" is "Bearer"
+            ok = scheme.lower() == b"bearer" and hmac.compare_digest(
+                credentials.strip(), self.expected
+            )
+            if not ok:
                 detail = "a valid bearer token is required" if got else "no bearer token"
                 body = json.dumps(
                     error_body(detail, "Authorization"), separators=(",", ":")

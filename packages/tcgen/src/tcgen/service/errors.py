@@ -10,6 +10,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from ..echo import echo
+
 
 class ApiError(Exception):
     """An error response: HTTP status, message, and the request field it is about."""
@@ -46,7 +48,7 @@ def install(app: FastAPI) -> None:
             return JSONResponse(error_body("the body is not valid JSON", "body"), 400)
         detail = f"{field}: {err.get('msg', 'invalid')}"
         if "input" in err and err.get("type") not in ("missing", "extra_forbidden"):
-            detail += f" (got {err['input']!r})"
+            detail += f" (got {echo(err['input'])})"
         if err.get("type") == "extra_forbidden":
             detail = f"{field}: unknown field"
         return JSONResponse(error_body(detail, field), 422)

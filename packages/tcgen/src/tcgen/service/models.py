@@ -11,6 +11,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, StrictInt
 
 from ..config import ConfigError, GeneratorConfig
+from ..echo import echo
 from ..jobs import Progress as RunProgress
 from .errors import ApiError
 from .states import JobState
@@ -123,7 +124,7 @@ def parse_config(config: dict[str, Any], meshes_root: Path) -> GeneratorConfig:
         folder = meshes_root / meshes
         if not folder.is_dir():
             raise ApiError(
-                422, f"config.meshes: the server has no mesh folder {meshes!r}", "config.meshes"
+                422, f"config.meshes: the server has no mesh folder {echo(meshes)}", "config.meshes"
             )
         cfg["meshes"] = str(folder.resolve())
     try:
@@ -134,7 +135,7 @@ def parse_config(config: dict[str, Any], meshes_root: Path) -> GeneratorConfig:
         key = next((k for k in cfg if not _valid_alone(k, cfg[k])), None)
         name = f"config.{key}" if key else "config"
         value = cfg[key] if key else cfg
-        raise ApiError(422, f"{name}: {value!r} is not valid ({e})", name) from None
+        raise ApiError(422, f"{name}: {echo(value)} is not valid ({echo(str(e))})", name) from None
 
 
 def _valid_alone(key: str, value: Any) -> bool:
