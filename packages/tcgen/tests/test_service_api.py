@@ -123,6 +123,7 @@ BAD_REQUESTS: list[tuple[Any, int, str]] = [
     ({"n": 5, "shard_size": 10_001}, 422, "shard_size"),
     ({"n": 5, "seed": -1}, 422, "seed"),
     ({"n": 5, "seed": 2**63}, 422, "seed"),
+    ({"n": 5, "seed": 2**53}, 422, "seed"),
     ({"n": 5, "shards": 3}, 422, "shards"),
     ({"n": 5, "config": {"colour": "red"}}, 422, "config.colour"),
     ({"n": 5, "config": {"resolution": "10x10"}}, 422, "config.resolution"),
@@ -198,7 +199,7 @@ def test_download_serves_only_listed_shards(
 
 
 def test_largest_job_is_accepted_and_cancels(server: Server) -> None:
-    big = {"n": 10_000_000, "shard_size": 10_000, "seed": 2**63 - 1}
+    big = {"n": 10_000_000, "shard_size": 10_000, "seed": 2**53 - 1}
     r = server.request("POST", "/v1/jobs", big)
     assert r.status == 201 and r.json()["state"] == "queued"
     assert r.headers["location"] == f"/v1/jobs/{r.json()['id']}"

@@ -87,16 +87,35 @@ def test_errors_echo_at_most_200_characters(server: Server) -> None:
     ("config", "field"),
     [
         ({"parts": [3.5, 4]}, "config.parts"),
-        ({"parts": [3, 4.0]}, "config.parts"),
+        ({"parts": [3, "4"]}, "config.parts"),
         ({"parts": [True, 4]}, "config.parts"),
         ({"resolution": ["320", "240"]}, "config.resolution"),
-        ({"resolution": [320.0, 240]}, "config.resolution"),
+        ({"resolution": [320.5, 240]}, "config.resolution"),
     ],
 )
 def test_config_integers_must_be_json_integers(server: Server, config: dict, field: str) -> None:
     r = server.request("POST", "/v1/jobs", {"n": 1, "config": config})
     assert r.status == 422, r.body
     assert r.json()["field"] == field and "is not two integers" in r.json()["detail"]
+
+
+def test_integral_numbers_are_integers(server: Server) -> None:
+    """JSON has one number type and JSON Schema's "integer" takes 4.0: so does the API, as the
+    OpenAPI document says, with nothing truncated."""
+    r = server.request(
+        "POST",
+        "/v1/jobs",
+        {"n": 2.0, "seed": 7.0, "config": {"parts": [3, 4.0], "resolution": [320.0, 240]}},
+    )
+    assert r.status == 201, r.body
+    job = server.job(r.json()["id"])
+    assert (job["n"], job["seed"], job["config"]["parts"], job["config"]["resolution"]) == (
+        2,
+        7,
+        [3, 4],
+        [320, 240],
+    )
+    assert server.request("POST", f"/v1/jobs/{job['id']}/cancel").status == 200
 
 
 def test_the_bearer_scheme_is_case_insensitive(server: Server) -> None:

@@ -116,7 +116,7 @@ def parse_parts(value: Any) -> tuple[int, int]:
         except ValueError:
             raise ConfigError("parts", f"{echo(value)} is not a range like 3-6") from None
     if _is_int(value):
-        return value, value
+        return int(value), int(value)
     return _two_ints("parts", value)
 
 
@@ -134,6 +134,9 @@ def parse_resolution(value: Any) -> tuple[int, int]:
 
 
 def _is_int(v: Any) -> bool:
+    """A JSON integer: 4, or 4.0 (JSON has one number type), never 3.5, "4" or true."""
+    if isinstance(v, float):
+        return v.is_integer()
     return isinstance(v, int) and not isinstance(v, bool)
 
 

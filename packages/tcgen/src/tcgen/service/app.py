@@ -22,12 +22,13 @@ from ..echo import echo
 from ..jobs import DEFAULT_RECYCLE_AFTER, DEFAULT_SAMPLE_FN
 from ..shards import DatasetError, Manifest, ShardEntry
 from ..version import __version__
-from . import errors
+from . import config_schema, errors
 from .auth import BearerAuth
 from .guards import BodyLimit, HostCheck
 from .integrity import ShardVerifier
 from .metrics import Metrics
 from .models import Created, JobRequest, JobStatus, ShardOut, job_status, parse_config
+from .openapi import app_errors, declared
 from .scheduler import Backend, Scheduler
 from .states import JobState
 from .store import Job, JobStore
@@ -91,8 +92,10 @@ def create_app(settings: Settings) -> FastAPI:
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
+        responses=app_errors(bool(settings.token)),
     )
     errors.install(app)
+    config_schema.install(app, settings.meshes_dir)
     # the last added runs first: the Host check, then the token, then the body cap
     app.add_middleware(BodyLimit)  # type: ignore[arg-type]
     if settings.token:
@@ -117,7 +120,9 @@ def create_app(settings: Settings) -> FastAPI:
             raise errors.ApiError(500, f"job {job.id}: {e}") from None
         return {e.name: e for e in m.shards} if m else {}
 
-    @app.post("/v1/jobs", status_code=201, response_model=Created, tags=["jobs"])
+    @app.post(
+        "/v1/jobs", status_code=201, response_model=Created, tags=["jobs"], responses=declared(422)
+    )
     def create_job(body: JobRequest, response: Response) -> Created:
         """Queue a job of `n` samples; it starts when a worker is free."""
         config = parse_config(body.config, settings.meshes_dir)
@@ -125,17 +130,24 @@ def create_app(settings: Settings) -> FastAPI:
         response.headers["Location"] = f"/v1/jobs/{job.id}"
         return Created(id=job.id, state=job.state)
 
-    @app.get("/v1/jobs", response_model=list[JobStatus], tags=["jobs"])
+    @app.get("/v1/jobs", response_model=list[JobStatus], tags=["jobs"], responses=declared(422))
     def list_jobs(state: JobState | None = Query(None)) -> list[JobStatus]:  # noqa: B008
         """Every job in creation order, or those in one state."""
         return [status(j) for j in store.jobs(state)]
 
-    @app.get("/v1/jobs/{job_id}", response_model=JobStatus, tags=["jobs"])
+    @app.get(
+        "/v1/jobs/{job_id}", response_model=JobStatus, tags=["jobs"], responses=declared(404, 422)
+    )
     def get_status(job_id: str) -> JobStatus:
         """State and progress of one job."""
         return status(get_job(job_id))
 
-    @app.post("/v1/jobs/{job_id}/cancel", response_model=JobStatus, tags=["jobs"])
+    @app.post(
+        "/v1/jobs/{job_id}/cancel",
+        response_model=JobStatus,
+        tags=["jobs"],
+        responses=declared(404, 409, 422),
+    )
     def cancel_job(job_id: str) -> JobStatus:
         """Cancel a queued or running job; shards already written stay valid and listed.
         A running job reports `cancel_requested` until it has stopped (a second or two)."""
@@ -146,7 +158,12 @@ def create_app(settings: Settings) -> FastAPI:
         assert got is not None
         return status(got)
 
-    @app.post("/v1/jobs/{job_id}/retry", response_model=JobStatus, tags=["jobs"])
+    @app.post(
+        "/v1/jobs/{job_id}/retry",
+        response_model=JobStatus,
+        tags=["jobs"],
+        responses=declared(404, 409, 422),
+    )
     def retry_job(job_id: str) -> JobStatus:
         """Queue a failed job again; it resumes from its manifest, keeping the shards it
         finished (after a full disk has been cleared, say). 409 unless the job is failed."""
@@ -158,7 +175,12 @@ def create_app(settings: Settings) -> FastAPI:
             )
         return status(got)
 
-    @app.get("/v1/jobs/{job_id}/shards", response_model=list[ShardOut], tags=["shards"])
+    @app.get(
+        "/v1/jobs/{job_id}/shards",
+        response_model=list[ShardOut],
+        tags=["shards"],
+        responses=declared(404, 422, 500),
+    )
     def list_shards(job_id: str) -> list[ShardOut]:
         """The finished shards, in scene order (complete files only, at every moment)."""
         entries = manifest_entries(get_job(job_id))
@@ -169,7 +191,16 @@ def create_app(settings: Settings) -> FastAPI:
         methods=["GET", "HEAD"],
         response_class=FileResponse,
         tags=["shards"],
-        responses={200: {"content": {SHARD_MEDIA_TYPE: {}}}, 206: {"description": "a range"}},
+        responses={
+            200: {
+                "content": {SHARD_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}}
+            },
+            206: {
+                "description": "the requested range of the shard",
+                "content": {SHARD_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}},
+            },
+            **declared(404, 409, 410, 416, 422, 500),
+        },
     )
     def download_shard(job_id: str, name: str) -> FileResponse:
         """One shard file, streamed, with Content-Length, range requests and its sha256 in

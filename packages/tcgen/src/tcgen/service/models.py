@@ -6,21 +6,39 @@ from __future__ import annotations
 import re
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, StrictInt
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from ..config import ConfigError, GeneratorConfig
 from ..echo import echo
 from ..jobs import Progress as RunProgress
+from .config_schema import check_config
 from .errors import ApiError
 from .states import JobState
 from .store import Job
 
 MAX_N = 10_000_000
 MAX_SHARD_SIZE = 10_000
-MAX_SEED = 2**63 - 1
+# 2**53 - 1, not the generator's 2**63 - 1: a larger JSON integer is not exact in a float64,
+# which JavaScript clients and JSON Schema tools hold numbers in (a seed would change in transit)
+MAX_SEED = 2**53 - 1
 MESH_DIR_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
+
+
+def _json_int(value: Any) -> Any:
+    """A JSON number with no fraction (5 or 5.0), as JSON Schema's "integer" reads it; a string,
+    a boolean or 2.5 is refused rather than converted or truncated."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"must be a JSON integer, not {type(value).__name__}")
+    if isinstance(value, float):
+        if not value.is_integer():
+            raise ValueError("must be a JSON integer, not a fraction")
+        return int(value)
+    return value
+
+
+JsonInt = Annotated[int, BeforeValidator(_json_int)]
 
 
 class JobRequest(BaseModel):
@@ -28,9 +46,9 @@ class JobRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    n: StrictInt = Field(ge=1, le=MAX_N, description="samples 0..n-1")
-    shard_size: StrictInt = Field(100, ge=1, le=MAX_SHARD_SIZE, description="samples per shard")
-    seed: StrictInt = Field(0, ge=0, le=MAX_SEED, description="job seed")
+    n: JsonInt = Field(ge=1, le=MAX_N, description="samples 0..n-1")
+    shard_size: JsonInt = Field(100, ge=1, le=MAX_SHARD_SIZE, description="samples per shard")
+    seed: JsonInt = Field(0, ge=0, le=MAX_SEED, description="job seed")
     config: dict[str, Any] = Field(
         default_factory=dict,
         description="generator config (GeneratorConfig keys: parts, camera, resolution, "
@@ -128,7 +146,7 @@ def parse_config(config: dict[str, Any], meshes_root: Path) -> GeneratorConfig:
             )
         cfg["meshes"] = str(folder.resolve())
     try:
-        return GeneratorConfig.from_dict(cfg)
+        parsed = GeneratorConfig.from_dict(cfg)
     except ConfigError as e:
         raise ApiError(422, f"config.{e}", f"config.{e.field}") from None
     except (TypeError, ValueError) as e:  # e.g. a string where a number belongs
@@ -136,6 +154,8 @@ def parse_config(config: dict[str, Any], meshes_root: Path) -> GeneratorConfig:
         name = f"config.{key}" if key else "config"
         value = cfg[key] if key else cfg
         raise ApiError(422, f"{name}: {echo(value)} is not valid ({echo(str(e))})", name) from None
+    check_config(config, meshes_root)  # what the generator lets through, the schema may not
+    return parsed
 
 
 def _valid_alone(key: str, value: Any) -> bool:
