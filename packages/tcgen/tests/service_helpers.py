@@ -65,6 +65,33 @@ def fails_on_2(config: GeneratorConfig, seed: int, k: int) -> Sample:
     return fake_sample(config, seed, k)
 
 
+# --- a small disk ---------------------------------------------------------------------------
+
+SMALL_DISK = "2m"  # about 7 fake samples of 640x480 (290 KB each)
+
+
+@contextlib.contextmanager
+def small_disk(path: Path, size: str = SMALL_DISK) -> Iterator[Path]:
+    """A real, tiny file system (tmpfs) mounted at `path` for the block, to fill for real; the
+    test is skipped where mounting is not allowed (not root)."""
+    path.mkdir(parents=True, exist_ok=True)
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                             capture_output=True, text=True)  # fmt: skip
+    if mounted.returncode != 0:
+        import pytest  # here: the server's workers import this module too
+
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], check=False)
+
+
+def grow(path: Path, size: str = "64m") -> None:
+    """Make room on a `small_disk`, as an operator clearing space would."""
+    subprocess.run(["mount", "-o", f"remount,size={size}", str(path)], check=True)
+
+
 # --- servers ---------------------------------------------------------------------------------
 
 

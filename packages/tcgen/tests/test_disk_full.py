@@ -4,36 +4,15 @@ server name it, keep the shards finished before it, and resume once there is roo
 
 from __future__ import annotations
 
-import contextlib
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
-from service_helpers import DELAY_VAR, running
+from service_helpers import DELAY_VAR, grow, running, small_disk
 from tcgen.shards import Manifest, verify
 
 FAKE = "tcgen.shards.fake:fake_sample"
-SIZE = "2m"  # about 7 samples of 640x480 (290 KB each)
-
-
-@contextlib.contextmanager
-def small_disk(path: Path, size: str = SIZE) -> Iterator[Path]:
-    path.mkdir(parents=True, exist_ok=True)
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                             capture_output=True, text=True)  # fmt: skip
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "-l", str(path)], check=False)
-
-
-def grow(path: Path, size: str = "64m") -> None:
-    subprocess.run(["mount", "-o", f"remount,size={size}", str(path)], check=True)
 
 
 def test_tcgen_shard_names_a_full_disk_and_resumes(tmp_path: Path) -> None:

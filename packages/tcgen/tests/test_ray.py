@@ -15,9 +15,9 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed: pip install 'tcgen[ray]'")
 
-from service_helpers import DELAY_VAR, MARKER_VAR, RES, TESTS_DIR, running  # noqa: E402
+from service_helpers import DELAY_VAR, MARKER_VAR, RES, TESTS_DIR, running, small_disk  # noqa: E402
 from tcgen.config import GeneratorConfig  # noqa: E402
-from tcgen.jobs import JobError, run_job  # noqa: E402
+from tcgen.jobs import DiskFullError, JobError, run_job  # noqa: E402
 from tcgen.jobs_ray import run_job_ray  # noqa: E402
 from tcgen.shards import Manifest, open_shards, verify  # noqa: E402
 from tcgen.shards.fake import fake_sample  # noqa: E402
@@ -143,3 +143,16 @@ def test_serve_with_the_ray_backend(cluster: str, tmp_path: Path) -> None:
         assert scenes(job_dir) == list(range(4)) and inspect(str(job_dir)).ok
         metrics = s.request("GET", "/metrics").body.decode()
         assert "tcgen_samples_generated_total 4" in metrics and "tcgen_workers 2" in metrics
+
+
+def test_a_full_disk_is_named(cluster: str, tmp_path: Path) -> None:
+    """A Ray task that fills the disk: DiskFullError naming it, not a generator failure; the
+    shards finished before it are listed and sound."""
+    with small_disk(tmp_path / "disk") as disk:
+        with pytest.raises(DiskFullError, match="no space left on the device writing"):
+            run_job_ray(disk / "job", 12, GeneratorConfig(resolution=(640, 480)), shard_size=2,
+                        workers=1, sample_fn="tcgen.shards.fake:fake_sample")  # fmt: skip
+        m = Manifest.load(disk / "job")
+        assert m is not None and len(m.shards) < 6
+        for e in m.shards:
+            verify(disk / "job" / e.name, e)

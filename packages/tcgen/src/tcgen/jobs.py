@@ -69,7 +69,7 @@ class DiskFullError(JobError):
 
 
 @contextlib.contextmanager
-def _writing(out: Path) -> Iterator[None]:
+def writing(out: Path) -> Iterator[None]:
     """Turn an OSError while writing into the job into a JobError naming it (DiskFullError for
     a full disk or quota), instead of a traceback and an 'internal error'."""
     try:
@@ -505,7 +505,7 @@ def open_job_dir(
                 if log:
                     log(f"{e}; generating it again")
         manifest.shards = kept
-        with _writing(out):
+        with writing(out):
             manifest.save(out)
         job.kept = manifest.done
         yield job
@@ -592,7 +592,7 @@ def _run_local(
                 buffer[k] = enc
                 generated += 1
                 report()
-            with _writing(out):
+            with writing(out):
                 while shard is not None and next_k in buffer:
                     if writer is None:
                         writer = ShardWriter(out / shard[0], metadata)

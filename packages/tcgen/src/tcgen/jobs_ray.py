@@ -23,6 +23,7 @@ from .config import GeneratorConfig
 from .jobs import (
     DEFAULT_RECYCLE_AFTER,
     DEFAULT_SAMPLE_FN,
+    DiskFullError,
     JobDir,
     JobError,
     JobResult,
@@ -35,6 +36,7 @@ from .jobs import (
     open_job_dir,
     resolve_sample_fn,
     worker_budget,
+    writing,
 )
 from .shards.writer import DEFAULT_ZSTD_LEVEL, ShardInfo, ShardWriter
 
@@ -119,10 +121,18 @@ def write_shard_task(
     """The body of one Ray task: samples first..last into the complete shard `name`."""
     fn = resolve_sample_fn(fn_spec)
     cfg = GeneratorConfig.from_dict(config)
-    with ShardWriter(Path(out_dir) / name, metadata) as w:
+    out = Path(out_dir)
+    with writing(out):  # a full disk is DiskFullError, not the generator's error
+        w = ShardWriter(out / name, metadata)
+    try:
         for k in range(first, last + 1):
-            w.add(make_encoded_sample(fn, cfg, seed, k, zstd_level))
-        return w.close()
+            encoded = make_encoded_sample(fn, cfg, seed, k, zstd_level)
+            with writing(out):
+                w.add(encoded)
+        with writing(out):
+            return w.close()
+    finally:
+        w.abort()  # nothing once closed; else the temporary file goes
 
 
 def run_job_ray(
@@ -198,13 +208,16 @@ def _drive(
         try:
             info = ray.get(ref)
         except RayTaskError as e:
+            if isinstance(getattr(e, "cause", None), DiskFullError):
+                raise DiskFullError(str(e.cause)) from None
             raise JobError(f"{name} failed in the generator:\n{e}") from None
         except RayError as e:
             raise JobError(
                 f"{name} failed after {attempts} attempts "
                 f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})"
             ) from None
-        job.record(name, info)
+        with writing(job.out):
+            job.record(name, info)
         generated += info.count
         report()
 
@@ -235,7 +248,8 @@ def _drive(
                     info = ray.get(ref)
                 except RayError:
                     continue
-                job.record(pending[ref], info)
+                with writing(job.out):
+                    job.record(pending[ref], info)
                 generated += info.count
             if not left:  # else one still runs somewhere: its temporary file is the next run's
                 job.clean()
