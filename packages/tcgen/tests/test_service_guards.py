@@ -69,6 +69,9 @@ def test_errors_echo_at_most_200_characters(server: Server) -> None:
         ({"n": 1, "config": {"camera": huge}}, "config.camera"),
         ({"n": 1, "config": {"resolution": huge}}, "config.resolution"),
         ({"n": 1, "config": {huge: 1}}, None),
+        ({"n": 1, huge: 1}, None),
+        ({"n": 1, "config": {"meshes": huge}}, "config.meshes"),  # was a 500 (ENAMETOOLONG)
+        ({"n": [1] * 100_000}, "n"),
     ]
     for body, field in cases:
         r = server.request("POST", "/v1/jobs", body)
@@ -76,7 +79,9 @@ def test_errors_echo_at_most_200_characters(server: Server) -> None:
         assert len(r.body) < 600, (field, len(r.body))
         if field:
             assert r.json()["field"] == field
-        assert f"({len(huge) + 2} characters)" in r.json()["detail"] or field is None
+        assert len(r.json()["field"]) <= 200 + len("config.")
+        if field in ("n", "config.camera", "config.resolution"):  # the value, cut, its length said
+            assert " characters)" in r.json()["detail"], r.json()["detail"]
     r = server.request("GET", "/v1/jobs/" + "a" * 5000)
     assert r.status == 404 and len(r.body) < 400
     r = server.request("GET", "/v1/jobs?state=" + "b" * 5000)

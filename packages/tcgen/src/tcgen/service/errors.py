@@ -11,7 +11,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
-from ..echo import echo
+from ..echo import ECHO_LIMIT, echo
 
 
 class ApiError(Exception):
@@ -30,7 +30,12 @@ def error_body(detail: str, field: str | None = None) -> dict[str, Any]:
 
 def _field(loc: tuple[Any, ...]) -> str:
     """('body', 'config', 'parts') -> 'config.parts'; the body itself is 'body'."""
-    parts = [str(p) for p in loc[1:]] if loc and loc[0] in ("body", "query", "path") else []
+    # a key is input too: a client's 1 MB key must not come back as the field's name
+    parts = (
+        [str(p)[:ECHO_LIMIT] for p in loc[1:]]
+        if loc and loc[0] in ("body", "query", "path")
+        else []
+    )
     return ".".join(parts) or (str(loc[0]) if loc else "body")
 
 

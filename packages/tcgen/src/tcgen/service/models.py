@@ -24,6 +24,7 @@ MAX_SHARD_SIZE = 10_000
 # which JavaScript clients and JSON Schema tools hold numbers in (a seed would change in transit)
 MAX_SEED = 2**53 - 1
 MESH_DIR_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]*")
+MAX_NAME = 255  # a longer file name is not one (ENAMETOOLONG), not a folder that is missing
 
 
 def _json_int(value: Any) -> Any:
@@ -137,7 +138,11 @@ def parse_config(config: dict[str, Any], meshes_root: Path) -> GeneratorConfig:
     cfg = dict(config)
     meshes = cfg.get("meshes")
     if meshes is not None:
-        if not isinstance(meshes, str) or not MESH_DIR_NAME.fullmatch(meshes):
+        if (
+            not isinstance(meshes, str)
+            or len(meshes) > MAX_NAME
+            or not MESH_DIR_NAME.fullmatch(meshes)
+        ):
             raise ApiError(422, "config.meshes: must name a folder in DATA/meshes", "config.meshes")
         folder = meshes_root / meshes
         if not folder.is_dir():
