@@ -38,8 +38,8 @@ class IncompleteJobError(ManifestError):
         super().__init__(
             path,
             f"incomplete job: the manifest lists {listed} of its {expected} samples (run the "
-            f"same `tcgen shard` again to finish it, or allow an incomplete job to read the "
-            f"{listed} there)",
+            f"same `tcgen shard` again to finish it, or pass --allow-incomplete, "
+            f"allow_incomplete=True in Python, to read the {listed} there)",
         )
 
     def __reduce__(self) -> tuple[type, tuple[Path, int, int]]:  # type: ignore[override]
