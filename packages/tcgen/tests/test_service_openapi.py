@@ -35,3 +35,20 @@ def test_schemathesis_finds_nothing(tmp_path: Path) -> None:
     cases = re.search(r"(\d+) generated, (\d+) passed", summary)
     assert cases and cases[1] == cases[2] and int(cases[1]) > 200, summary
     assert "Traceback" not in log and " 500 " not in log
+
+
+def test_the_token_is_in_the_document(tmp_path: Path) -> None:
+    """With --token-file, the document says every path but /healthz needs the bearer token."""
+    (tmp_path / "token").write_text("t0ken")
+    with running(tmp_path / "data", "--token-file", str(tmp_path / "token"), token="t0ken") as s:
+        doc = s.request("GET", "/openapi.json").json()
+    assert doc["components"]["securitySchemes"] == {"bearer": {"type": "http", "scheme": "bearer"}}
+    assert doc["security"] == [{"bearer": []}]
+    assert doc["paths"]["/healthz"]["get"]["security"] == []
+    assert "401" in doc["paths"]["/v1/jobs"]["post"]["responses"]
+    for path in ("/metrics", "/v1/jobs/{job_id}/shards/{name}"):  # not JSON when they succeed
+        for response in (r for op in doc["paths"][path].values() for r in op["responses"].values()):
+            if "ErrorOut" in str(response):
+                assert list(response["content"]) == ["application/json"], (path, response)
+    config = doc["components"]["schemas"]["JobRequest"]["properties"]["config"]
+    assert config["additionalProperties"] is False and "parts" in config["properties"]

@@ -22,7 +22,7 @@ from ..echo import echo
 from ..jobs import DEFAULT_RECYCLE_AFTER, DEFAULT_SAMPLE_FN
 from ..shards import DatasetError, Manifest, ShardEntry
 from ..version import __version__
-from . import config_schema, errors
+from . import errors, openapi
 from .auth import BearerAuth
 from .guards import BodyLimit, HostCheck
 from .integrity import ShardVerifier
@@ -95,7 +95,7 @@ def create_app(settings: Settings) -> FastAPI:
         responses=app_errors(bool(settings.token)),
     )
     errors.install(app)
-    config_schema.install(app, settings.meshes_dir)
+    openapi.install(app, settings.meshes_dir, bool(settings.token))
     # the last added runs first: the Host check, then the token, then the body cap
     app.add_middleware(BodyLimit)  # type: ignore[arg-type]
     if settings.token:

@@ -11,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI
 from jsonschema import Draft202012Validator
 
 from ..config import (
@@ -109,18 +108,3 @@ def check_config(config: Any, meshes_root: Path) -> None:
     field = f"config.{path[0]}"
     what = schema["properties"][path[0]]["description"]
     raise ApiError(422, f"{field}: {echo(config[path[0]])} is not valid: {what}", field)
-
-
-def install(app: FastAPI, meshes_root: Path) -> None:
-    """Show the config schema in the app's OpenAPI document (with the mesh folders there are
-    when it is first asked for), in place of pydantic's "any object"."""
-    generate = app.openapi
-
-    def openapi() -> dict[str, Any]:
-        if app.openapi_schema is None:
-            doc = generate()
-            request = doc["components"]["schemas"]["JobRequest"]
-            request["properties"]["config"] = config_schema(mesh_folders(meshes_root))
-        return app.openapi_schema  # type: ignore[return-value]
-
-    app.openapi = openapi  # type: ignore[method-assign]
