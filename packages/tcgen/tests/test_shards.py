@@ -20,6 +20,7 @@ from tcgen.shards import (
     SAMPLE_SCHEMA_NAME,
     TOPICS,
     Manifest,
+    ManifestError,
     ShardError,
     ShardReader,
     encode_sample,
@@ -254,3 +255,12 @@ def test_a_schema_1_shard_reads_with_its_symmetry_unknown() -> None:
         assert check_sample(s, r.metadata) == []
     report = inspect(SCHEMA_1)
     assert report.ok and any("symmetry is unknown" in w for w in report.warnings)
+
+
+@pytest.mark.parametrize("cls", [ShardError, ManifestError])
+def test_errors_pickle(cls: type) -> None:
+    """A process pool sends a worker's exception back pickled: one that cannot be rebuilt
+    kills the pool's result thread, and the run hangs."""
+    back = pickle.loads(pickle.dumps(cls("a/b.mcap", "corrupt")))
+    assert type(back) is cls and back.path == Path("a/b.mcap") and back.reason == "corrupt"
+    assert str(back) == "a/b.mcap: corrupt"
