@@ -21,7 +21,7 @@ from tcgen.shards import Manifest, open_shards
 TOKEN = "br0wser-t0ken"
 CHROMIUM = os.environ.get("TCGEN_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 WAIT_MS = 60_000
-BIG_SEED = 2**53 + 1  # past what a JS number holds exactly: the form must send the digits
+BIG_SEED = 2**53 - 1  # the largest seed the API takes (exact in a float64 and a JS number)
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +127,7 @@ def test_bad_fields_show_the_api_error(context: BrowserContext, server: Server) 
         ("shard_size", "20000", "shard_size: Input should be less than or equal to 10000"),
         ("parts", "2-9", "config.parts: 2-9 is not a range within 2-6"),
         ("resolution", "16x16", "config.resolution: 16x16 is outside 32..4096 pixels a side"),
-        ("n", "abc", "n: Input should be a valid integer"),
+        ("n", "abc", "n: Value error, must be a JSON integer"),
         ("seed", "-1", "seed: Input should be greater than or equal to 0"),
     ]
     for name, bad, message in cases:

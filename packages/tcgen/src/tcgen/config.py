@@ -60,11 +60,11 @@ class GeneratorConfig:
     # perfect build scores less would be a label no robot could ever satisfy
     min_fitness: float = 0.5
     renderer: str = "egl"
-    # metres from the camera to the table point it looks at; None: from the sensor's `near` to
-    # FAR_DISTANCE. Within it the camera stands `frame_slack` times the closest distance that
-    # keeps every object of both scenes in view and deeper than `near` (tcgen.framing)
-    camera_distance: tuple[float, float] | None = None
-    frame_slack: tuple[float, float] = (1.0, 1.05)
+    # the camera stands a random 1 to `frame_slack` times the closest distance that keeps every
+    # object of both scenes in view and deeper than the sensor reads, and at most
+    # `max_distance` metres from the table point it looks at (tcgen.framing)
+    max_distance: float = FAR_DISTANCE
+    frame_slack: float = 1.05
     scatter: float = DEFAULT_SCATTER
     # a turn is a symmetry of an object when its volumetric self-IoU reaches this
     symmetry_iou: float = 0.95
@@ -95,17 +95,15 @@ class GeneratorConfig:
             raise ConfigError("margin", f"{self.margin} is outside [0, 1)")
         if not 0.0 <= self.min_fitness < 1.0:
             raise ConfigError("min_fitness", f"{self.min_fitness} is outside [0, 1)")
-        lo, hi = self.distance_range
         near = self.near_depth
-        if not near <= lo <= hi <= MAX_CAMERA_DISTANCE:
+        if not near < self.max_distance <= MAX_CAMERA_DISTANCE:
             raise ConfigError(
-                "camera_distance",
-                f"{lo}-{hi} m is not a range within {near}-{MAX_CAMERA_DISTANCE} m "
+                "max_distance",
+                f"{self.max_distance} m is outside ({near}, {MAX_CAMERA_DISTANCE}] m "
                 f"({self.camera} reads from {near} m)",
             )
-        s_lo, s_hi = self.frame_slack
-        if not 1.0 <= s_lo <= s_hi <= MAX_SLACK:
-            raise ConfigError("frame_slack", f"{s_lo}-{s_hi} is not a range within 1-{MAX_SLACK}")
+        if not 1.0 <= self.frame_slack <= MAX_SLACK:
+            raise ConfigError("frame_slack", f"{self.frame_slack} is outside [1, {MAX_SLACK}]")
         if not MIN_SCATTER <= self.scatter <= MAX_SCATTER:
             raise ConfigError(
                 "scatter", f"{self.scatter} m is outside {MIN_SCATTER}-{MAX_SCATTER} m"
@@ -124,24 +122,17 @@ class GeneratorConfig:
         """The closest depth the sensor reads, metres."""
         return CAMERA_PRESETS[self.camera]["near"]
 
-    @property
-    def distance_range(self) -> tuple[float, float]:
-        """`camera_distance`, or the default range for this sensor."""
-        return self.camera_distance or (self.near_depth, FAR_DISTANCE)
-
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["parts"] = list(self.parts)
         d["resolution"] = list(self.resolution) if self.resolution else None
-        d["camera_distance"] = list(self.camera_distance) if self.camera_distance else None
-        d["frame_slack"] = list(self.frame_slack)
         return d
 
     def framing(self) -> dict[str, Any]:
         """The ranges a sample's camera and parts were drawn from, as its labels record them."""
         return {
-            "camera_distance": list(self.distance_range),
-            "frame_slack": list(self.frame_slack),
+            "max_distance": self.max_distance,
+            "frame_slack": self.frame_slack,
             "near_depth": self.near_depth,
             "max_tilt_deg": MAX_TILT_DEG,
             "scatter": self.scatter,
@@ -161,11 +152,9 @@ class GeneratorConfig:
         parsers = {
             "parts": parse_parts,
             "resolution": parse_resolution,
-            "camera_distance": parse_range,
-            "frame_slack": parse_range,
         }
         for key, parse in parsers.items():
-            if key not in kw or (key in ("resolution", "camera_distance") and kw[key] is None):
+            if key not in kw or (key == "resolution" and kw[key] is None):
                 continue
             try:
                 kw[key] = parse(kw[key])
@@ -187,18 +176,6 @@ def parse_parts(value: Any) -> tuple[int, int]:
     if _is_int(value):
         return int(value), int(value)
     return _two_ints("parts", value)
-
-
-def parse_range(value: Any) -> tuple[float, float]:
-    """'0.5-0.65', '0.5' or [0.5, 0.65] -> (0.5, 0.65)."""
-    if isinstance(value, str):
-        lo, _, hi = value.partition("-")
-        try:
-            return float(lo), float(hi or lo)
-        except ValueError:
-            raise ValueError(f"{value!r} is not a range like 0.5-0.65") from None
-    lo, hi = value
-    return float(lo), float(hi)
 
 
 def parse_resolution(value: Any) -> tuple[int, int]:

@@ -7,7 +7,7 @@ direction (tilt, azimuth, roll, an aim point near the middle of the objects) is 
 the closest distance from which every object of both scenes is fully in view, at least the
 sensor's `near` depth away. Of VIEWS such views the camera takes the closest (a roll that lays
 the objects along the image's long side frames them larger), and stands a random
-`frame_slack` times that far (within the config's `camera_distance`).
+1 to `frame_slack` times that far (at most the config's `max_distance`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ def frame_scenes(
 ) -> np.ndarray | None:
     """A world-from-camera pose that sees all `points_world` (every object's vertices, both
     scenes); None when no view of CAMERA_TRIES fits them within the distance range."""
-    lo, hi = config.distance_range
+    lo, hi = config.near_depth, config.max_distance
     xy = points_world[:, :2]
     centre = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
     fitted: list[tuple[float, np.ndarray, np.ndarray]] = []
@@ -42,7 +42,7 @@ def frame_scenes(
     if not fitted:
         return None
     d, target, axes = min(fitted, key=lambda f: f[0])
-    d = min(hi, d * rng.uniform(*config.frame_slack))
+    d = min(hi, d * rng.uniform(1.0, config.frame_slack))
     pose = axes.copy()
     pose[:3, 3] = target - d * axes[:3, 2]
     return pose

@@ -15,9 +15,13 @@ from jsonschema import Draft202012Validator
 
 from ..config import (
     CAMERA_PRESETS,
+    MAX_CAMERA_DISTANCE,
     MAX_PARTS,
+    MAX_SCATTER,
     MAX_SIDE,
+    MAX_SLACK,
     MIN_PARTS,
+    MIN_SCATTER,
     MIN_SIDE,
     NOISE_MODELS,
     RENDERERS,
@@ -30,6 +34,7 @@ _SIDE = r"(?:3[2-9]|[4-9][0-9]|[1-9][0-9]{2}|[1-3][0-9]{3}|40[0-8][0-9]|409[0-6]
 assert (MIN_SIDE, MAX_SIDE) == (32, 4096), "_SIDE spells out this range"
 _RANGES = [(lo, hi) for lo in range(MIN_PARTS, MAX_PARTS + 1) for hi in range(lo, MAX_PARTS + 1)]
 _UNIT = {"type": "number", "minimum": 0, "exclusiveMaximum": 1}
+_NEAREST = max(p["near"] for p in CAMERA_PRESETS.values())  # a distance every camera reads
 
 
 def mesh_folders(meshes_root: Path) -> list[str]:
@@ -82,6 +87,32 @@ def config_schema(meshes: list[str]) -> dict[str, Any]:
             "renderer": {"description": "depth renderer", "enum": list(RENDERERS)},
             "margin": {"description": "lead of the target pair over the runner-up", **_UNIT},
             "min_fitness": {"description": "lowest fitness of a target pair", **_UNIT},
+            "max_distance": {
+                "description": "farthest the camera stands from the table point it looks at, "
+                f"metres (beyond every camera's closest reading, {_NEAREST} m)",
+                "type": "number",
+                "exclusiveMinimum": _NEAREST,
+                "maximum": MAX_CAMERA_DISTANCE,
+            },
+            "frame_slack": {
+                "description": "the camera stands 1 to this many times the closest distance "
+                "that keeps everything in view",
+                "type": "number",
+                "minimum": 1.0,
+                "maximum": MAX_SLACK,
+            },
+            "scatter": {
+                "description": "metres around the table centre where the parts are dropped",
+                "type": "number",
+                "minimum": MIN_SCATTER,
+                "maximum": MAX_SCATTER,
+            },
+            "symmetry_iou": {
+                "description": "self-IoU at which a turn counts as a symmetry",
+                "type": "number",
+                "minimum": 0.5,
+                "exclusiveMaximum": 1,
+            },
             "meshes": {
                 "description": "a folder of DATA/meshes on the server, never a path",
                 "anyOf": [{"enum": meshes}, {"type": "null"}] if meshes else [{"type": "null"}],

@@ -21,6 +21,7 @@ from ..preview import draw_sample
 from ..sample import Sample
 from ..shards import DatasetError, ShardEntry, ShardReader
 from .errors import ApiError
+from .openapi import declared
 
 PNG_MEDIA_TYPE = "image/png"
 CACHED_PREVIEWS = 64  # a gallery page's worth, a few MB
@@ -65,11 +66,15 @@ def find_sample(listed: ListedShards, job_id: str, index: int) -> tuple[Path, Sh
 
 
 def read(path: Path, index: int) -> Sample:
+    """The sample; a listed shard gone from the disk is a 410, a damaged one a 409, as for a
+    shard download."""
     try:
         with ShardReader(path) as r:
             return r[index]
+    except FileNotFoundError:
+        raise ApiError(410, f"{path.name} is listed but gone from the disk", "index") from None
     except (DatasetError, KeyError) as e:
-        raise ApiError(500, f"{path.name}: {e}") from None
+        raise ApiError(409, f"{path.name} is listed but damaged: {e}", "index") from None
 
 
 def encode_png(sample: Sample) -> bytes:
@@ -86,7 +91,7 @@ def router(listed: ListedShards) -> APIRouter:
     api = APIRouter(tags=["samples"])
     cache = PreviewCache()
 
-    @api.get("/v1/jobs/{job_id}/samples/{index}")
+    @api.get("/v1/jobs/{job_id}/samples/{index}", responses=declared(404, 409, 410, 422))
     def sample_labels(job_id: str, index: int) -> dict[str, Any]:
         """Every label of one sample (the shard's `/sample` message) and the shard holding it.
         Only samples of finished (listed) shards exist here."""
@@ -96,7 +101,10 @@ def router(listed: ListedShards) -> APIRouter:
     @api.get(
         "/v1/jobs/{job_id}/samples/{index}/preview.png",
         response_class=Response,
-        responses={200: {"content": {PNG_MEDIA_TYPE: {}}, "description": "the preview"}},
+        responses={
+            200: {"content": {PNG_MEDIA_TYPE: {}}, "description": "the preview"},
+            **declared(404, 409, 410, 422),
+        },
     )
     def sample_preview(job_id: str, index: int) -> Response:
         """The sample drawn as `tcgen preview` draws it: both depth images side by side with

@@ -88,7 +88,6 @@ _symmetry = {
         "turns": {"type": "array", "items": _quat},
     },
 }
-_range = {"type": "array", "items": _num, **_two}
 
 SAMPLE_JSON_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -130,10 +129,10 @@ SAMPLE_JSON_SCHEMA: dict[str, Any] = {
         },
         "framing": {
             "type": "object",
-            "required": ["camera_distance", "frame_slack", "near_depth", "max_tilt_deg", "scatter"],
+            "required": ["max_distance", "frame_slack", "near_depth", "max_tilt_deg", "scatter"],
             "properties": {
-                "camera_distance": _range,
-                "frame_slack": _range,
+                "max_distance": _num,
+                "frame_slack": _num,
                 "near_depth": _num,
                 "max_tilt_deg": _num,
                 "scatter": _num,
