@@ -56,7 +56,7 @@ class ModelConfig:
     rpn_batch_per_image: int = 256
     rpn_nms: float = 0.7
     # anchors between the two IoUs are ignored; a narrow band teaches the RPN that half a part
-    # is not a part (there is no second box stage to learn it)
+    # is not a part (the box stage after it learns the rest)
     rpn_fg_iou: float = 0.6
     rpn_bg_iou: float = 0.5
     # the box stage after the RPN (Faster R-CNN's RoI head, class-agnostic)

@@ -1,4 +1,4 @@
-"""`tcmodel eval`: the metrics of DESIGN.md on held-out samples, with the RPN's boxes, batch 1.
+"""`tcmodel eval`: the metrics of DESIGN.md on held-out samples, with the detector's boxes, batch 1.
 
 fps counts whole predictions (both depth maps prepared, the forward, the mapping back to pixels)
 after a few warm-up samples, as a robot calling the model would see it.

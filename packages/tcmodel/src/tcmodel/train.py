@@ -1,7 +1,9 @@
 """`tcmodel train`: one process on a CPU or GPU, or one process per GPU (or CPU) under torchrun.
 
-Each step reads a batch from the shard stream, computes the RPN and pair-branch losses on
-ground-truth boxes (jittered), and takes an SGD step (momentum 0.9, lr 0.001 as the paper).
+Each step reads a batch from the shard stream, computes the RPN's, the box stage's and the pair
+branch's losses on ground-truth boxes (jittered), and takes an SGD step (momentum 0.9, lr 0.001
+as the paper). The parts, in the manner of torchvision's detection references: `build` (fresh
+or restored), `train_one_step`, `validate` and a `Checkpointer`; `train` only sequences them.
 RUN/ receives last.pt (and best.pt when validating), metrics.csv and curves.png; a checkpoint
 holds the data stream's position so that --resume continues the same stream.
 """
@@ -22,7 +24,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from .checkpoint import CheckpointError, read_checkpoint, save_checkpoint
-from .config import model_config
+from .config import ModelConfig, model_config
 from .data import Augment, Batch, DataState, ShardDataset, collate
 from .evaluate import evaluate
 from .model import TCGRCNN
@@ -172,6 +174,227 @@ def _fmt(v: Any) -> str:
     return f"{v:.6g}" if isinstance(v, float) else str(v)
 
 
+@dataclass
+class Run:
+    """What a run trains: the model (and `net`, its DDP wrapper or itself), the optimiser, and
+    where the run stands; fresh from --seed, or restored from RUN/last.pt."""
+
+    cfg: ModelConfig
+    model: TCGRCNN
+    net: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    step: int = 0
+    data_state: DataState = field(default_factory=DataState)
+    best: float = -1.0  # best validation ATS so far, -1 before any
+    wall_before: float = 0.0  # training seconds of the earlier parts of a resumed run
+    resumed: bool = False
+
+
+def read_resume(args: TrainArgs, last: Path, rank: int) -> dict[str, Any] | None:
+    """The checkpoint --resume continues, None for a new run; another variant or preset is an
+    error, not a silent restart."""
+    if not args.resume:
+        return None
+    if not last.exists():
+        if rank == 0:
+            print(f"no {last} to resume from; starting a new run")
+        return None
+    ckpt = read_checkpoint(last)
+    if ckpt["config"].variant != args.variant or ckpt["config"].preset != args.preset:
+        raise CheckpointError(
+            f"{last} is a {ckpt['config'].variant} / {ckpt['config'].preset} run; "
+            f"cannot resume it as {args.variant} / {args.preset}"
+        )
+    return ckpt
+
+
+def build(
+    args: TrainArgs, ckpt: dict[str, Any] | None, device: torch.device, world: int, local_rank: int
+) -> Run:
+    """The model and optimiser, seeded so that every rank starts from the same weights, with
+    the state of `ckpt` loaded when resuming."""
+    cfg = (
+        ckpt["config"]
+        if ckpt is not None
+        else model_config(args.variant, args.preset, **args.model_overrides)
+    )
+    torch.manual_seed(args.seed)  # the same initial weights on every rank
+    model = TCGRCNN(cfg).to(device)
+    optimizer = make_optimizer(args, model.parameters())
+    run = Run(cfg, model, model, optimizer)
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        run.step = int(ckpt["step"])
+        run.data_state = DataState.from_dict(ckpt.get("data_state", {}))
+        run.best = float(ckpt.get("best_val_ats", -1.0))
+        run.wall_before = float(ckpt.get("wall_s", 0.0))
+        run.resumed = True
+    if world > 1:
+        run.net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[local_rank] if device.type == "cuda" else None
+        )
+    return run
+
+
+def train_one_step(run: Run, args: TrainArgs, batch: Batch) -> dict[str, float]:
+    """Forward, backward and an optimiser step on one batch, at the lr of `run.step`; returns
+    the step's losses (and their sum, "loss") and advances `run.step`."""
+    result = run.net(batch.tool, batch.parts, batch.targets)
+    loss = torch.stack(list(result.losses.values())).sum()
+    if not math.isfinite(float(loss.detach())):
+        raise TrainError(f"loss is {float(loss)} at step {run.step + 1}; lower --lr")
+    for group in run.optimizer.param_groups:
+        group["lr"] = args.lr * lr_factor(args, run.step)
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if args.clip > 0:
+        torch.nn.utils.clip_grad_norm_(run.model.parameters(), args.clip)
+    run.optimizer.step()
+    run.step += 1
+    run.data_state.update(batch.meta)
+    losses = {k: float(v.detach()) for k, v in result.losses.items()}
+    losses["loss"] = float(loss.detach())
+    return losses
+
+
+def validate(
+    run: Run, device: torch.device, samples: Iterable[Any], rank: int, world: int
+) -> tuple[float | None, bool]:
+    """(validation ATS, whether it beat the best so far): rank 0 evaluates, every rank learns
+    the verdict, since all of them must take part in saving best.pt."""
+    ats, improved = None, False
+    if rank == 0:
+        run.model.eval()
+        ats = evaluate(Predictor(run.model, run.cfg, device), samples)["ats"]
+        run.model.train()
+        improved = ats is not None and ats > run.best
+        run.best = max(run.best, ats) if ats is not None else run.best
+    if world > 1:
+        flag = [improved, run.best]
+        torch.distributed.broadcast_object_list(flag, src=0)
+        improved, run.best = flag
+    return ats, improved
+
+
+class Checkpointer:
+    """Saves the run as `--resume` reads it; the data-stream positions of all ranks are gathered
+    into one file, so every rank must call `save` together (rank 0 writes)."""
+
+    def __init__(self, run: Run, args: TrainArgs, rank: int, world: int, t_start: float) -> None:
+        self.run, self.rank, self.world, self.t_start = run, rank, world, t_start
+        self.train_args = {
+            k: str(v) if isinstance(v, Path) else v
+            for k, v in asdict(args).items()
+            if k not in ("shards", "val")
+        }
+
+    def wall_s(self) -> float:
+        """Training seconds of the whole run, summed over resumes."""
+        return self.run.wall_before + time.perf_counter() - self.t_start
+
+    def save(self, path: Path) -> None:
+        run = self.run
+        states = [run.data_state]
+        if self.world > 1:
+            gathered: list[Any] = [None] * self.world
+            torch.distributed.all_gather_object(gathered, run.data_state.to_dict())
+            states = [DataState.from_dict(g) for g in gathered]
+        if self.rank != 0:
+            return
+        merged = DataState()
+        for s in states:
+            merged.merge(s)
+        save_checkpoint(
+            path,
+            {
+                "model_config": run.cfg.to_dict(),
+                "model": run.model.state_dict(),
+                "optimizer": run.optimizer.state_dict(),
+                "step": run.step,
+                "data_state": merged.to_dict(),
+                "best_val_ats": run.best,
+                "wall_s": self.wall_s(),
+                "train_args": self.train_args,
+            },
+        )
+
+
+class Meter:
+    """Mean losses and samples/s since the last metrics.csv row."""
+
+    def __init__(self) -> None:
+        self.reset(time.perf_counter())
+
+    def reset(self, now: float) -> None:
+        self.sums: dict[str, float] = {}
+        self.n, self.seen, self.since = 0, 0, now
+
+    def add(self, losses: dict[str, float], samples: int) -> None:
+        for k, v in losses.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v
+        self.n += 1
+        self.seen += samples
+
+    def row(self) -> dict[str, Any]:
+        """The means, and restart counting."""
+        now = time.perf_counter()
+        row: dict[str, Any] = {k: v / self.n for k, v in self.sums.items()}
+        row["samples_per_s"] = self.seen / max(now - self.since, 1e-9)
+        self.reset(now)
+        return row
+
+
+def make_loader(
+    args: TrainArgs, run: Run, dataset: ShardDataset | None, device: torch.device
+) -> DataLoader:
+    """The shard stream of --shards (or `dataset`), continuing where `run` left it."""
+    cfg = run.cfg
+    if dataset is None:
+        dataset = ShardDataset(
+            args.shards,
+            cfg.input_size,
+            cfg.depth_scale,
+            shuffle=True,
+            buffer=args.buffer,
+            seed=args.seed,
+            augment=Augment() if args.augment else None,
+        )
+    dataset.resume(run.data_state)
+    return DataLoader(
+        dataset,
+        batch_size=args.batch_size,
+        collate_fn=collate,
+        num_workers=args.workers,
+        persistent_workers=False,
+        pin_memory=device.type == "cuda",
+    )
+
+
+def finish(
+    run: Run, checkpointer: Checkpointer, out: Path, rank: int, world: int
+) -> dict[str, Any]:
+    """The run's summary, with every rank's weight fingerprint; rank 0 writes it and the curves."""
+    prints = [fingerprint(run.model)]
+    if world > 1:
+        prints = [None] * world  # type: ignore[list-item]
+        torch.distributed.all_gather_object(prints, fingerprint(run.model))
+    summary = {
+        "variant": run.cfg.variant,
+        "preset": run.cfg.preset,
+        "steps": run.step,
+        "world_size": world,
+        "rank": rank,
+        "best_val_ats": run.best if run.best >= 0 else None,
+        "wall_s": round(checkpointer.wall_s(), 1),
+        "rank_fingerprints": prints,
+    }
+    if rank == 0:
+        (out / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        write_curves(out / "metrics.csv", out / "curves.png")
+    return summary
+
+
 def train(
     args: TrainArgs,
     dataset: ShardDataset | None = None,
@@ -188,176 +411,52 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     last = out / "last.pt"
 
-    cfg = model_config(args.variant, args.preset, **args.model_overrides)
-    start_step, data_state, best, ckpt = 0, DataState(), -1.0, None
-    wall_before, t_start = 0.0, time.perf_counter()  # training seconds, summed over resumes
-    if args.resume and last.exists():
-        ckpt = read_checkpoint(last)
-        if ckpt["config"].variant != args.variant or ckpt["config"].preset != args.preset:
-            raise CheckpointError(
-                f"{last} is a {ckpt['config'].variant} / {ckpt['config'].preset} run; "
-                f"cannot resume it as {args.variant} / {args.preset}"
-            )
-        cfg = ckpt["config"]
-        start_step = int(ckpt["step"])
-        data_state = DataState.from_dict(ckpt.get("data_state", {}))
-        best = float(ckpt.get("best_val_ats", -1.0))
-        wall_before = float(ckpt.get("wall_s", 0.0))
-    elif args.resume and rank == 0:
-        print(f"no {last} to resume from; starting a new run")
-
-    torch.manual_seed(args.seed)  # the same initial weights on every rank
-    model = TCGRCNN(cfg).to(device)
-    optimizer = make_optimizer(args, model.parameters())
-    if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-    net: torch.nn.Module = model
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[local_rank] if device.type == "cuda" else None
-        )
-
-    if dataset is None:
-        dataset = ShardDataset(
-            args.shards,
-            cfg.input_size,
-            cfg.depth_scale,
-            shuffle=True,
-            buffer=args.buffer,
-            seed=args.seed,
-            augment=Augment() if args.augment else None,
-        )
-    dataset.resume(data_state)
-    loader = DataLoader(
-        dataset,
-        batch_size=args.batch_size,
-        collate_fn=collate,
-        num_workers=args.workers,
-        persistent_workers=False,
-        pin_memory=device.type == "cuda",
-    )
+    t_start = time.perf_counter()
+    run = build(args, read_resume(args, last, rank), device, world, local_rank)
+    checkpointer = Checkpointer(run, args, rank, world, t_start)
+    loader = make_loader(args, run, dataset, device)
     if val_samples is None and args.val is not None:
         from .evaluate import iter_samples
 
         def val_samples() -> Iterable[Any]:
             return iter_samples(args.val, args.val_samples)
 
-    logger = Logger(out / "metrics.csv", args.resume and ckpt is not None) if rank == 0 else None
+    logger = Logger(out / "metrics.csv", run.resumed) if rank == 0 else None
     bar = None
     if rank == 0 and args.progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=args.steps, initial=start_step, desc=f"train {cfg.variant}", unit="step")
+        bar = tqdm(total=args.steps, initial=run.step, desc=f"train {run.cfg.variant}", unit="step")
 
-    def checkpoint(path: Path, step: int) -> None:
-        states = [data_state]
-        if world > 1:
-            gathered: list[Any] = [None] * world
-            torch.distributed.all_gather_object(gathered, data_state.to_dict())
-            states = [DataState.from_dict(g) for g in gathered]
-        if rank == 0:
-            merged = DataState()
-            for s in states:
-                merged.merge(s)
-            save_checkpoint(
-                path,
-                {
-                    "model_config": cfg.to_dict(),
-                    "model": model.state_dict(),
-                    "optimizer": optimizer.state_dict(),
-                    "step": step,
-                    "data_state": merged.to_dict(),
-                    "best_val_ats": best,
-                    "wall_s": wall_before + time.perf_counter() - t_start,
-                    "train_args": {
-                        k: str(v) if isinstance(v, Path) else v
-                        for k, v in asdict(args).items()
-                        if k not in ("shards", "val")
-                    },
-                },
-            )
-
-    step = start_step
-    sums: dict[str, float] = {}
-    seen, t_last = 0, time.perf_counter()
-    net.train()
+    meter = Meter()
+    run.net.train()
     batches = iter(loader)
-    while step < args.steps:
+    while run.step < args.steps:
         batch: Batch = next(batches).to(device)
-        result = net(batch.tool, batch.parts, batch.targets)
-        loss = torch.stack(list(result.losses.values())).sum()
-        if not math.isfinite(float(loss.detach())):
-            raise TrainError(f"loss is {float(loss)} at step {step + 1}; lower --lr")
-        for group in optimizer.param_groups:
-            group["lr"] = args.lr * lr_factor(args, step)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if args.clip > 0:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
-        optimizer.step()
-        step += 1
-        data_state.update(batch.meta)
-        seen += len(batch) * world
-        for k, v in result.losses.items():
-            sums[k] = sums.get(k, 0.0) + float(v.detach())
-        sums["loss"] = sums.get("loss", 0.0) + float(loss.detach())
-        sums["n"] = sums.get("n", 0.0) + 1
+        meter.add(train_one_step(run, args, batch), len(batch) * world)
+        step = run.step
 
         val_ats = None
         if val_samples is not None and (step % args.val_every == 0 or step == args.steps):
-            improved = False
-            if rank == 0:
-                model.eval()
-                val_ats = evaluate(Predictor(model, cfg, device), val_samples())["ats"]
-                model.train()
-                improved = val_ats is not None and val_ats > best
-                best = max(best, val_ats) if val_ats is not None else best
-            if world > 1:  # every rank must take part in the gather inside checkpoint()
-                flag = [improved, best]
-                torch.distributed.broadcast_object_list(flag, src=0)
-                improved, best = flag
+            val_ats, improved = validate(run, device, val_samples(), rank, world)
             if improved:
-                checkpoint(out / "best.pt", step)
+                checkpointer.save(out / "best.pt")
 
         if step % args.log_every == 0 or step == args.steps or val_ats is not None:
-            now = time.perf_counter()
-            row = {k: v / sums["n"] for k, v in sums.items() if k != "n"}
-            row.update(
-                step=step,
-                lr=optimizer.param_groups[0]["lr"],
-                samples_per_s=seen / max(now - t_last, 1e-9),
-                val_ats=val_ats,
-            )
+            row = meter.row()
+            row.update(step=step, lr=run.optimizer.param_groups[0]["lr"], val_ats=val_ats)
             if logger is not None:
                 logger.write(row)
             if bar is not None:
                 bar.set_postfix(loss=f"{row['loss']:.3f}", samples_s=f"{row['samples_per_s']:.1f}")
-            sums, seen, t_last = {}, 0, now
         if bar is not None:
             bar.update(1)
         if step % args.ckpt_every == 0 or step == args.steps:
-            checkpoint(last, step)
+            checkpointer.save(last)
     if bar is not None:
         bar.close()
 
-    prints = [fingerprint(model)]
-    if world > 1:
-        prints = [None] * world  # type: ignore[list-item]
-        torch.distributed.all_gather_object(prints, fingerprint(model))
-    summary = {
-        "variant": cfg.variant,
-        "preset": cfg.preset,
-        "steps": step,
-        "world_size": world,
-        "rank": rank,
-        "best_val_ats": best if best >= 0 else None,
-        "wall_s": round(wall_before + time.perf_counter() - t_start, 1),
-        "rank_fingerprints": prints,
-    }
-    if rank == 0:
-        (out / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        write_curves(out / "metrics.csv", out / "curves.png")
+    summary = finish(run, checkpointer, out, rank, world)
     if world > 1:
         torch.distributed.barrier()
         if not joined:  # a group someone else started is theirs to end

@@ -1,5 +1,6 @@
 """The TC-GRCNN model: trunk, RPN, RoIs, pair features, GGNN and heads (the paper's Fig. 3)."""
 
-from .tcgrcnn import TCGRCNN, TCOutput
+from .output import TCOutput
+from .tcgrcnn import TCGRCNN
 
 __all__ = ["TCGRCNN", "TCOutput"]

@@ -43,3 +43,13 @@ class PairFeatures(nn.Module):
         second = offsets[owner] + pairs[:, 1]
         stacked = torch.cat([parts[first], parts[second], tool[owner]], dim=1)
         return self.layer4(stacked)
+
+
+def segment_log_softmax(x: Tensor, owner: Tensor) -> Tensor:
+    """log_softmax of x over the entries that share an owner (the pairs of one sample)."""
+    n = int(owner.max()) + 1 if owner.numel() else 0
+    top = torch.full((n,), -torch.inf, dtype=x.dtype, device=x.device)
+    top = top.scatter_reduce(0, owner, x.detach(), reduce="amax")
+    z = x - top[owner]
+    total = torch.zeros((n,), dtype=x.dtype, device=x.device).index_add(0, owner, z.exp())
+    return z - total.log()[owner]

@@ -1,7 +1,7 @@
 """Region proposals for the tool and the candidate parts: torchvision's RPN, keeping the scores.
 
-There is no second box stage in the paper: the RPN's boxes are the detections, so its objectness
-scores are needed to pick the candidate parts (and for box AP).
+The proposals go on to the box stage (`boxes.py`), whose rescored boxes are the detections; the
+objectness scores are kept for the training-time false detections (`TCGRCNN.add_false_detections`).
 """
 
 from __future__ import annotations

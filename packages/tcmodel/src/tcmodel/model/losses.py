@@ -1,4 +1,4 @@
-"""Training losses of the pair branch (the RPN brings its own two).
+"""Training losses of the pair branch (the RPN and the box stage bring their own two each).
 
 - fitness: a softmax cross-entropy over all pairs of one sample with the target pair as the
   class, because which pair is best depends on the others on the table, not on a pair alone;
@@ -8,13 +8,11 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import Tensor, nn
 
-if TYPE_CHECKING:
-    from .model.tcgrcnn import TCOutput
+from .output import TCOutput
+from .pairs import segment_log_softmax
 
 
 def quaternion_l1(pred: Tensor, target: Tensor) -> Tensor:
@@ -37,8 +35,6 @@ class Criterion(nn.Module):
         self.weights = {"fitness": fitness, "attach": attach, "quaternion": quaternion}
 
     def forward(self, out: TCOutput, targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
-        from .model.tcgrcnn import segment_log_softmax
-
         counts = torch.bincount(out.owner, minlength=len(targets))
         first = torch.cat([counts.new_zeros(1), counts.cumsum(0)[:-1]])
         for s, t in enumerate(targets):
