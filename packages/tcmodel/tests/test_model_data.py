@@ -124,18 +124,47 @@ def test_reads_the_repository_sample_shard():
     assert len(ds) == sum(len(ShardReader(p)) for p in ds.paths)
 
 
-def test_augmentation_moves_labels_with_the_image(samples):
+def raised_extent(image: torch.Tensor, window: list[int] | None = None) -> list[int]:
+    """x1 y1 x2 y2 (edges) of the pixels standing above the table, within `window` if given:
+    in these synthetic samples an instance's mask is exactly where the depth is raised."""
+    x0, y0 = (window[0], window[1]) if window else (0, 0)
+    region = image[0] if window is None else image[0, window[1] : window[3], window[0] : window[2]]
+    ys, xs = torch.nonzero(region > 0.1, as_tuple=True)  # half the lowest block's height
+    return [int(xs.min()) + x0, int(ys.min()) + y0, int(xs.max()) + 1 + x0, int(ys.max()) + 1 + y0]
+
+
+def test_augmentation_moves_each_images_labels_with_that_image(samples):
+    """The tool image and the parts image are zoomed independently; the tool's box must follow
+    the tool image's zoom and the parts' boxes and attach points the parts image's, each box
+    still framing its own instance."""
     import numpy as np
     from tcmodel.data import Augment
 
-    s = samples[3]
-    plain = encode(s, SIZE, 0.05)
-    for seed in range(3):
-        aug = encode(s, SIZE, 0.05, Augment(noise=0.0, zoom=0.15), np.random.default_rng(seed))
-        assert not torch.equal(aug["parts"], plain["parts"])
-        for box in aug["target"]["part_boxes"]:  # each box still frames a raised block
-            x1, y1, x2, y2 = (round(float(v)) for v in box)
-            inside = aug["parts"][0, y1 + 1 : y2 - 1, x1 + 1 : x2 - 1]
-            assert float(inside.mean()) > 0.1, (seed, box)
-    assert Augment.__dataclass_fields__  # off unless asked: ShardDataset's default is None
-    assert ShardDataset.__init__.__kwdefaults__["augment"] is None
+    for s in samples[:4]:
+        plain = encode(s, SIZE, 0.05)
+        for seed in range(3):
+            aug = encode(s, SIZE, 0.05, Augment(noise=0.0, zoom=0.15), np.random.default_rng(seed))
+            assert not torch.equal(aug["parts"], plain["parts"])
+            t = aug["target"]
+            tool_box = t["tool_box"][0].tolist()
+            assert tool_box == pytest.approx(raised_extent(aug["tool"]), abs=1.5), (seed, "tool")
+            w, h = SIZE
+            for box in t["part_boxes"].tolist():
+                window = [
+                    max(0, int(box[0]) - 4),
+                    max(0, int(box[1]) - 4),
+                    min(w, int(box[2]) + 5),
+                    min(h, int(box[3]) + 5),
+                ]
+                assert box == pytest.approx(raised_extent(aug["parts"], window), abs=1.5), seed
+            # the attach points moved with the parts' boxes: same place relative to the box
+            k = int(t["target"])
+            i, j = [(a, b) for a in range(len(s.parts)) for b in range(a + 1, len(s.parts))][k]
+            for m, part in enumerate((i, j)):
+                before, after = plain["target"]["part_boxes"][part], t["part_boxes"][part]
+                rel = (plain["target"]["attach_uv"][k, m] + 0.5 - before[:2]) / (
+                    before[2:] - before[:2]
+                )
+                rel_aug = (t["attach_uv"][k, m] + 0.5 - after[:2]) / (after[2:] - after[:2])
+                assert torch.allclose(rel, rel_aug, atol=0.05), (seed, m)
+    assert ShardDataset.__init__.__kwdefaults__["augment"] is None  # off unless asked

@@ -63,42 +63,45 @@ def open_reader(path: Path) -> Reader:
 
 @dataclass
 class Augment:
-    """Optional depth augmentation: extra Gaussian noise (metres) and a zoom about the centre."""
+    """Optional depth augmentation: extra Gaussian noise (metres) and a zoom about the centre.
+
+    Each image draws its own zoom; `encode` moves each image's labels with that image's zoom.
+    """
 
     noise: float = 0.002
     zoom: float = 0.1  # scale drawn from [1 - zoom, 1 + zoom]
 
     def __call__(
-        self,
-        x: torch.Tensor,
-        target: dict[str, torch.Tensor],
-        rng: np.random.Generator,
-        depth_scale: float,
-    ) -> torch.Tensor:
+        self, x: torch.Tensor, rng: np.random.Generator, depth_scale: float
+    ) -> tuple[torch.Tensor, float]:
+        """(1, h, w) image -> (the augmented image, the zoom it was given: 1.0 for none)."""
         if self.noise > 0:
             noise = torch.from_numpy(
                 rng.normal(0, self.noise / depth_scale, x.shape).astype(np.float32)
             )
             x = x + noise * (x != 0)
+        s = 1.0
         if self.zoom > 0:
             s = float(rng.uniform(1 - self.zoom, 1 + self.zoom))
             x = zoom(x, s)
-            _, h, w = x.shape
-            c = torch.tensor([w / 2, h / 2])
-            for key in ("tool_box", "part_boxes"):
-                b = target[key].view(-1, 2, 2)
-                b = ((b - c) * s + c).view(-1, 4)
-                target[key] = torch.stack(
-                    [
-                        b[:, 0].clamp(0, w),
-                        b[:, 1].clamp(0, h),
-                        b[:, 2].clamp(0, w),
-                        b[:, 3].clamp(0, h),
-                    ],
-                    1,
-                )
-            target["attach_uv"] = (target["attach_uv"] + 0.5 - c) * s + c - 0.5
-        return x
+        return x, s
+
+
+def zoom_boxes(boxes: torch.Tensor, s: float, size: tuple[int, int]) -> torch.Tensor:
+    """(n, 4) boxes of an image `zoom`ed by s (size (w, h)), clipped to the image."""
+    w, h = size
+    c = boxes.new_tensor([w / 2, h / 2])
+    b = ((boxes.view(-1, 2, 2) - c) * s + c).view(-1, 4)
+    return torch.stack(
+        [b[:, 0].clamp(0, w), b[:, 1].clamp(0, h), b[:, 2].clamp(0, w), b[:, 3].clamp(0, h)], 1
+    )
+
+
+def zoom_points(uv: torch.Tensor, s: float, size: tuple[int, int]) -> torch.Tensor:
+    """(..., 2) pixel centres of an image `zoom`ed by s (size (w, h))."""
+    w, h = size
+    c = uv.new_tensor([w / 2, h / 2])
+    return (uv + 0.5 - c) * s + c - 0.5
 
 
 def zoom(x: torch.Tensor, s: float) -> torch.Tensor:
@@ -169,9 +172,13 @@ def encode(
         "quaternions": q,
         "geometry": geometry,
     }
-    if augment is not None:
-        tool = augment(tool, target, rng, depth_scale)
-        parts_image = augment(parts_image, target, rng, depth_scale)
+    if augment is not None:  # each image's labels follow that image's own zoom
+        size = (int(tool.shape[-1]), int(tool.shape[-2]))
+        tool, s_tool = augment(tool, rng, depth_scale)
+        parts_image, s_parts = augment(parts_image, rng, depth_scale)
+        target["tool_box"] = zoom_boxes(target["tool_box"], s_tool, size)
+        target["part_boxes"] = zoom_boxes(target["part_boxes"], s_parts, size)
+        target["attach_uv"] = zoom_points(target["attach_uv"], s_parts, size)
     meta = {
         "job_seed": sample.job_seed,
         "scene_index": sample.scene_index,
