@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import tcmodel
 from tcmodel.checkpoint import CheckpointError
@@ -18,8 +19,11 @@ REPORT_KEYS = {
     "ape_euclid_px",
     "rqe",
     "rot_deg",
+    "rot_deg_median",
+    "rot_acc_30",
     "fps",
     "box_ap50",
+    "gt_boxes",
 }
 
 
@@ -66,6 +70,33 @@ def test_eval_writes_the_report(trained_ckpt, val_dir, tmp_path, capsys):
     for group in ("by_parts", "by_family"):  # every sample in exactly one group
         assert sum(g["samples"] for g in report[group].values()) == 6
     assert "TC-GRCNN(SR)" in capsys.readouterr().out
+
+
+def test_eval_on_ground_truth_boxes_judges_pairs_apart_from_detection(
+    trained_ckpt, val_dir, tmp_path, samples
+):
+    """--gt-boxes: the pair branch reads the labelled boxes, so box AP is 1 and every sample's
+    geometry is scored, however poor the 3-step detector."""
+    out = tmp_path / "report.json"
+    args = ["eval", "--shards", str(val_dir), "--ckpt", str(trained_ckpt), "--out", str(out)]
+    assert main([*args, "--gt-boxes"]) == 0
+    report = json.loads(out.read_text())
+    assert set(report) >= REPORT_KEYS and report["gt_boxes"] is True
+    assert report["box_ap50"] == pytest.approx(1.0)
+    assert report["geometry_samples"] == report["samples"] == 6
+    assert 0 <= report["rot_acc_30"] <= 1 and 0 <= report["rot_deg_median"] <= 180
+    assert main(args) == 0
+    assert json.loads(out.read_text())["gt_boxes"] is False
+
+    predictor = tcmodel.load(trained_ckpt)
+    s = samples[0]
+    p = predictor.predict_sample(s, gt_boxes=True).prediction
+    assert np.allclose(p.part_boxes, [b.box for b in s.parts], atol=1e-3)
+    assert np.allclose(p.tool_box, s.tool.box, atol=1e-3)
+    n = len(s.parts)
+    assert len(p.pairs) == n * (n - 1) // 2
+    report = tcmodel.evaluate(predictor, samples[:3], gt_boxes=True)
+    assert report["box_ap50"] == pytest.approx(1.0) and report["geometry_samples"] == 3
 
 
 def test_eval_of_several_checkpoints_makes_a_table(trained_ckpt, val_dir, tmp_path):

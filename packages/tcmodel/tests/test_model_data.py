@@ -168,3 +168,27 @@ def test_augmentation_moves_each_images_labels_with_that_image(samples):
                 rel_aug = (t["attach_uv"][k, m] + 0.5 - after[:2]) / (after[2:] - after[:2])
                 assert torch.allclose(rel, rel_aug, atol=0.05), (seed, m)
     assert ShardDataset.__init__.__kwdefaults__["augment"] is None  # off unless asked
+
+
+def test_targets_list_each_parts_equivalent_labels_the_label_first(samples):
+    """A block's label has four equivalents (its three half turns); the first is the label, in
+    input pixels, and they follow their part when the parts are shuffled or the image zoomed."""
+    import numpy as np
+    from tcmodel.data import Augment
+
+    s = samples[0]
+    t = encode(s, SIZE, 0.05)["target"]
+    k = int(t["target"])
+    assert t["equiv_uv"].shape[:3] == (len(t["fitness"]), 2, 4)
+    assert t["equiv_valid"][k].all() and not t["equiv_valid"][~t["geometry"]].any()
+    assert torch.equal(t["equiv_uv"][k, :, 0], t["attach_uv"][k])
+    assert torch.equal(t["equiv_q"][k, :, 0], t["quaternions"][k])
+    assert t["tool_turns"].tolist() == [[0.0, 0.0, 0.0, 1.0]]  # no tool symmetry in schema 1
+    # the vertical half turn moves the attach point to the block's other end: another pixel
+    assert (t["equiv_uv"][k, 0] - t["equiv_uv"][k, 0, :1]).abs().sum(-1).max() > 5
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        u = encode(s, SIZE, 0.05, Augment(noise=0.0), rng, shuffle_parts=True)["target"]
+        k = int(u["target"])
+        assert torch.allclose(u["equiv_uv"][k, :, 0], u["attach_uv"][k])
+        assert torch.equal(u["equiv_q"][k, :, 0], u["quaternions"][k])

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 from tcmodel.metrics import (
     Prediction,
     average_precision,
@@ -127,7 +129,7 @@ def test_q_and_minus_q_are_the_same_rotation():
 
 
 def test_symmetric_part_forgives_turns_about_its_axis():
-    axial = {"type": "axial", "axis": [1.0, 0.0, 0.0]}
+    axial = {"center": [0.0, 0.0, 0.0], "axis": [1.0, 0.0, 0.0], "turns": []}
     on_table = [0.0, 0.0, 0.0, 1.0]  # part frame = camera frame, axis along camera x
     about_axis = [math.sin(math.radians(35)), 0.0, 0.0, math.cos(math.radians(35))]  # 70 deg
     gt = [0.0, 0.0, 0.0, 1.0]
@@ -140,6 +142,53 @@ def test_symmetric_part_forgives_turns_about_its_axis():
     about_y = [0.0, math.sin(math.radians(25)), 0.0, math.cos(math.radians(25))]
     assert rotation_error_deg(about_y, gt, turned, axial) == pytest.approx(0.0, abs=1e-5)
     assert rotation_error_deg(about_y, gt, on_table, axial) == pytest.approx(50.0)
+
+
+def turned_about_z(q, deg):
+    """q followed by a turn of `deg` about the camera's z axis."""
+    a = math.radians(deg)
+    return (Rotation.from_rotvec([0.0, 0.0, a]) * Rotation.from_quat(q)).as_quat()
+
+
+def test_rotation_median_and_accuracy_count_target_parts(sample):
+    """rot_deg_median and rot_acc_30 are over the target parts (two per sample); rot_deg stays
+    the mean over samples of the two parts' mean."""
+    scores = []
+    for errors in ([20.0, 50.0], [5.0, 70.0]):  # a block's half turn is 110 from 70
+        pred, k_t = perfect(sample)
+        for m in range(2):
+            pred.quaternions[k_t, m] = turned_about_z(pred.quaternions[k_t, m], errors[m])
+        scores.append(score_sample(pred, sample))
+        assert scores[-1].rot_parts == pytest.approx(errors, abs=1e-6)
+    report = summarise(scores)
+    assert report["rot_deg"] == pytest.approx((35.0 + 37.5) / 2, abs=1e-6)
+    assert report["rot_deg_median"] == pytest.approx(35.0, abs=1e-6)
+    assert report["rot_acc_30"] == pytest.approx(0.5)
+
+
+def test_a_part_turned_onto_itself_is_no_error(sample):
+    """A block's half turn about its vertical axis builds the same tool: its attach point is then
+    at the block's other end, and APE and rot_deg are nought; the paper's RQE is not."""
+    pred, k_t = perfect(sample)
+    target = sample.target
+    m = 0
+    part = next(p for p in sample.parts if p.index == target.parts[m])
+    centre = np.asarray(part.pose.position)
+    point = np.asarray(target.attach_xyz[m])
+    other_end = np.array([2 * centre[0] - point[0], 2 * centre[1] - point[1], point[2]])
+    pred.attach_uv[k_t, m] = sample.camera.project(other_end[None])[0]
+    flip = Rotation.from_quat(part.pose.orientation) * Rotation.from_quat([0, 0, 1, 0])
+    flip = flip * Rotation.from_quat(part.pose.orientation).inv()
+    pred.quaternions[k_t, m] = (Rotation.from_quat(target.quaternions[m]) * flip.inv()).as_quat()
+    s = score_sample(pred, sample)
+    assert s.ape_abs == pytest.approx(0.0, abs=1e-6) and s.rot_deg == pytest.approx(0, abs=1e-5)
+    assert s.rqe > 0.1
+    # without the symmetry label the same prediction is half a turn and a part's length off
+    bare = dataclasses.replace(
+        sample, parts=[dataclasses.replace(p, symmetry=None) for p in sample.parts]
+    )
+    s = score_sample(pred, bare)
+    assert s.rot_parts[m] == pytest.approx(180.0, abs=1e-5) and s.ape_abs > 3
 
 
 def test_rotation_errors_after_sign_alignment(sample):

@@ -80,13 +80,21 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="REPORT.json")
     p.add_argument("--limit", type=int, help="at most this many samples")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--gt-boxes",
+        action="store_true",
+        help="pairs of the labelled boxes, not the detector's: fitness and geometry alone",
+    )
     p.set_defaults(func=_eval)
 
 
 def _eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate_checkpoint, markdown_table
 
-    reports = [evaluate_checkpoint(c, args.shards, args.limit, args.device) for c in args.ckpt]
+    reports = [
+        evaluate_checkpoint(c, args.shards, args.limit, args.device, args.gt_boxes)
+        for c in args.ckpt
+    ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     body = reports[0] if len(reports) == 1 else reports
     args.out.write_text(json.dumps(body, indent=2) + "\n")

@@ -21,6 +21,11 @@ from tcgen.sample import SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
 
 from .model.transform import prepare_depth, scale_boxes, scale_points
+from .symmetry import Symmetry, label_equivalents, tool_turns
+
+
+def tool_symmetry(sample: Sample) -> dict[str, Any] | None:
+    return getattr(sample.tool, "symmetry", None)  # TEMP until schema 2
 
 
 class Reader(Protocol):
@@ -151,16 +156,19 @@ def encode(
     q = torch.zeros((len(order), 2, 4))
     q[..., 3] = 1.0
     geometry = torch.zeros(len(order), dtype=torch.bool)
+    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
     for k, ((i, _), p) in enumerate(zip(order, labels, strict=True)):
         if p.fitness > 0 and p.attach_uv is not None and p.quaternions is not None:
             # labels list the geometry in the order of p.parts; the model's order is (i, j)
             flip = index[p.parts[0]] != i
             a_uv, a_q = list(p.attach_uv), list(p.quaternions)
+            equivalents[k] = label_equivalents(sample, p)
             if flip:
-                a_uv, a_q = a_uv[::-1], a_q[::-1]
+                a_uv, a_q, equivalents[k] = a_uv[::-1], a_q[::-1], equivalents[k][::-1]
             uv[k] = torch.tensor(a_uv, dtype=torch.float32)
             q[k] = torch.tensor(a_q, dtype=torch.float32)
             geometry[k] = True
+    equiv_uv, equiv_q, equiv_valid = pad_equivalents(equivalents, len(order))
     target = {
         "tool_box": scale_boxes(torch.tensor([sample.tool.box], dtype=torch.float32), sx, sy),
         "part_boxes": scale_boxes(
@@ -171,6 +179,14 @@ def encode(
         "attach_uv": scale_points(uv, sx, sy),
         "quaternions": q,
         "geometry": geometry,
+        # the labels that build the same tool (tcmodel.symmetry), the label first
+        "equiv_uv": scale_points(equiv_uv, sx, sy),
+        "equiv_q": equiv_q,
+        "equiv_valid": equiv_valid,
+        "tool_turns": torch.tensor(
+            tool_turns(sample.tool.pose.orientation, Symmetry.parse(tool_symmetry(sample))),
+            dtype=torch.float32,
+        ),
     }
     if augment is not None:  # each image's labels follow that image's own zoom
         size = (int(tool.shape[-1]), int(tool.shape[-2]))
@@ -179,6 +195,7 @@ def encode(
         target["tool_box"] = zoom_boxes(target["tool_box"], s_tool, size)
         target["part_boxes"] = zoom_boxes(target["part_boxes"], s_parts, size)
         target["attach_uv"] = zoom_points(target["attach_uv"], s_parts, size)
+        target["equiv_uv"] = zoom_points(target["equiv_uv"], s_parts, size)
     meta = {
         "job_seed": sample.job_seed,
         "scene_index": sample.scene_index,
@@ -186,6 +203,24 @@ def encode(
         "native_size": (sample.camera.width, sample.camera.height),
     }
     return {"tool": tool, "parts": parts_image, "target": target, "meta": meta}
+
+
+def pad_equivalents(
+    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray]]], pairs: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-pair, per-part equivalents (pixels, quaternions) -> (P, 2, E, 2), (P, 2, E, 4) and
+    the (P, 2, E) mask of the real ones, E the most any part has (at least 1)."""
+    e = max([len(q) for parts in equivalents.values() for _, q in parts], default=1)
+    uv = torch.zeros((pairs, 2, e, 2))
+    q = torch.zeros((pairs, 2, e, 4))
+    q[..., 3] = 1.0
+    valid = torch.zeros((pairs, 2, e), dtype=torch.bool)
+    for k, parts in equivalents.items():
+        for m, (p_uv, p_q) in enumerate(parts):
+            uv[k, m, : len(p_uv)] = torch.from_numpy(p_uv.astype(np.float32))
+            q[k, m, : len(p_q)] = torch.from_numpy(p_q.astype(np.float32))
+            valid[k, m, : len(p_q)] = True
+    return uv, q, valid
 
 
 @dataclass

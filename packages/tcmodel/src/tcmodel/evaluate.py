@@ -1,4 +1,5 @@
-"""`tcmodel eval`: the metrics of DESIGN.md on held-out samples, with the detector's boxes, batch 1.
+"""`tcmodel eval`: the metrics of DESIGN.md on held-out samples, batch 1, with the detector's boxes
+(or, `gt_boxes`, the labelled ones).
 
 fps counts whole predictions (both depth maps prepared, the forward, the mapping back to pixels)
 after a few warm-up samples, as a robot calling the model would see it.
@@ -36,16 +37,21 @@ def iter_samples(
 
 
 def evaluate(
-    predictor: Predictor, samples: Iterable[Sample], limit: int | None = None
+    predictor: Predictor,
+    samples: Iterable[Sample],
+    limit: int | None = None,
+    gt_boxes: bool = False,
 ) -> dict[str, Any]:
     """The report of one model on `samples` (see DESIGN.md, "Reports"), with ATS, APE and
-    rotation error by part count and by tool family."""
+    rotation error by part count and by tool family. `gt_boxes` runs the pair branch on the
+    labelled boxes instead of the detector's: fitness and geometry judged apart from detection
+    (box AP is then 1 by construction)."""
     scores, times, parts, families = [], [], [], []
     for k, sample in enumerate(samples):
         if limit is not None and k >= limit:
             break
         t0 = time.perf_counter()
-        result = predictor.predict_sample(sample)
+        result = predictor.predict_sample(sample, gt_boxes)
         times.append(time.perf_counter() - t0)
         scores.append(score_sample(result.prediction, sample))
         parts.append(str(len(sample.parts)))
@@ -57,6 +63,7 @@ def evaluate(
         **summarise(scores),
         "fps": len(timed) / sum(timed) if timed and sum(timed) > 0 else None,
         "preset": cfg.preset,
+        "gt_boxes": gt_boxes,
         "by_parts": breakdown(scores, parts),
         "by_family": breakdown(scores, families),
     }
@@ -67,9 +74,10 @@ def evaluate_checkpoint(
     shards: str | Path | Sequence[str | Path],
     limit: int | None = None,
     device: str = "cpu",
+    gt_boxes: bool = False,
 ) -> dict[str, Any]:
     predictor = load(ckpt, device=device)
-    report = evaluate(predictor, iter_samples(shards, limit))
+    report = evaluate(predictor, iter_samples(shards, limit), gt_boxes=gt_boxes)
     report["ckpt"] = str(ckpt)
     return report
 
@@ -92,8 +100,10 @@ def markdown_table(reports: Sequence[dict[str, Any]]) -> str:
     rows = [head, "|" + "---|" * 12]
     for r in reports:
         t = r["ats_t"]
+        name = PAPER_NAMES.get(r["variant"], r["variant"])
+        name += " (GT boxes)" if r.get("gt_boxes") else ""
         rows.append(
-            f"| {PAPER_NAMES.get(r['variant'], r['variant'])} | {percent(r['ats'])} "
+            f"| {name} | {percent(r['ats'])} "
             f"| {percent(t['0.5'])} | {percent(t['0.7'])} | {percent(t['0.9'])} "
             f"| {number(r['ape_px'])} | {number(r['rqe'])} "
             f"| {number(r['fps'], 1)} | {number(r['ape_euclid_px'])} | {number(r['rot_deg'], 1)} "

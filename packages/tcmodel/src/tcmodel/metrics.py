@@ -15,35 +15,19 @@ from typing import Any
 import numpy as np
 from tcgen import Sample
 
+from .symmetry import PartLabel, Symmetry, match_pair, match_part
+
+
+def tool_symmetry(sample: Sample) -> dict[str, Any] | None:
+    return getattr(sample.tool, "symmetry", None)  # TEMP until schema 2
+
+
 THRESHOLDS = (0.5, 0.7, 0.9)
 IOU_MATCH = 0.5
+ROT_ACCURATE_DEG = 30.0  # rot_acc_30: a target part's rotation within this, symmetry-aware
 
 
 # ------------------------------------------------------------------------------ quaternions
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (x, y, z, w) quaternions."""
-    x1, y1, z1, w1 = a
-    x2, y2, z2, w2 = b
-    return np.array(
-        [
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        ]
-    )
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.array([-q[0], -q[1], -q[2], q[3]])
-
-
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """v rotated by the unit quaternion q."""
-    p = quat_mul(quat_mul(q, np.array([*v, 0.0])), quat_conj(q))
-    return p[:3]
 
 
 def _unit(q: Sequence[float]) -> np.ndarray:
@@ -65,22 +49,15 @@ def rotation_error_deg(
     part_orientation: Sequence[float] | None = None,
     symmetry: dict[str, Any] | None = None,
 ) -> float:
-    """Geodesic angle between two rotations of a part, in degrees.
-
-    For a part symmetric about an axis (in its own frame), rotations that differ by a turn about
-    that axis build the same tool, so the error is the least angle over such turns: with
-    D = O^-1 R_pred^-1 R_gt O (O the part's pose on the table), that is the angle between the
-    axis a and D a.
-    """
-    p, g = _unit(pred), _unit(gt)
-    if symmetry and symmetry.get("type") == "axial" and part_orientation is not None:
-        o = _unit(part_orientation)
-        d = quat_mul(quat_mul(quat_conj(o), quat_mul(quat_conj(p), g)), o)
-        a = _unit(symmetry["axis"])
-        cos = float(np.clip(np.dot(a, quat_rotate(d, a)), -1.0, 1.0))
-        return math.degrees(math.acos(cos))
-    dot = float(np.clip(abs(np.dot(p, g)), 0.0, 1.0))
-    return math.degrees(2.0 * math.acos(dot))
+    """Geodesic angle between two rotations of a part, in degrees; for a symmetric part (its
+    label's schema 2 `symmetry` and its orientation on the table), the least angle over the
+    rotations that build the same tool (`tcmodel.symmetry`)."""
+    sym = Symmetry.parse(symmetry)
+    if sym is None or part_orientation is None:
+        p, g = _unit(pred), _unit(gt)
+        return math.degrees(2.0 * math.acos(float(np.clip(abs(np.dot(p, g)), 0.0, 1.0))))
+    label = PartLabel(_unit(gt), np.zeros(3), np.zeros(3), _unit(part_orientation), sym)
+    return math.degrees(match_part(_unit(pred), label)[0])
 
 
 # ------------------------------------------------------------------------------ boxes
@@ -175,6 +152,7 @@ class SampleScore:
     ape_euclid: float | None = None
     rqe: float | None = None
     rot_deg: float | None = None
+    rot_parts: list[float] = field(default_factory=list)  # each target part's rotation error
     detections: list[tuple[float, bool]] = field(default_factory=list)
     n_gt: int = 0
     target_found: bool = False  # both target parts have a detection at IoU >= 0.5
@@ -212,24 +190,45 @@ def score_sample(pred: Prediction, sample: Sample) -> SampleScore:
         if {ma, mb} != {t0, t1} or target.attach_uv is None or target.quaternions is None:
             continue
         order = [0, 1] if ma == t0 else [1, 0]  # which label entry each predicted part is
-        uv_gt = np.asarray(target.attach_uv, dtype=np.float64)[order]
+        q = np.asarray(pred.quaternions[k], dtype=np.float64)
         q_gt = np.asarray(target.quaternions, dtype=np.float64)[order]
+        out.rqe = float(np.mean([sign_aligned_abs_error(q[m], q_gt[m]) for m in range(2)]))
+        # APE and rotation error against the equivalent label nearest the predicted rotations
+        uv_gt, out.rot_parts = nearest_label(sample, [sample.parts[ma], sample.parts[mb]], order, q)
         uv = np.asarray(pred.attach_uv[k], dtype=np.float64)
         out.ape_abs = float(np.abs(uv - uv_gt).mean())
         out.ape_euclid = float(np.linalg.norm(uv - uv_gt, axis=1).mean())
-        q = np.asarray(pred.quaternions[k], dtype=np.float64)
-        out.rqe = float(np.mean([sign_aligned_abs_error(q[m], q_gt[m]) for m in range(2)]))
-        parts = [sample.parts[ma], sample.parts[mb]]
-        out.rot_deg = float(
-            np.mean(
-                [
-                    rotation_error_deg(q[m], q_gt[m], parts[m].pose.orientation, parts[m].symmetry)
-                    for m in range(2)
-                ]
-            )
-        )
+        out.rot_deg = float(np.mean(out.rot_parts))
         break
     return out
+
+
+def nearest_label(
+    sample: Sample, parts: Sequence[Any], order: Sequence[int], q: np.ndarray
+) -> tuple[np.ndarray, list[float]]:
+    """The target's attach points (2, 2) in pixels and each part's rotation error in degrees,
+    against the label equivalent under the parts' and the tool's symmetries that is nearest the
+    predicted quaternions `q` (2, 4); `parts` are the predicted pair's labelled parts, `order`
+    the target label's entry for each."""
+    target = sample.target
+    labels = [
+        PartLabel(
+            np.asarray(target.quaternions[order[m]], dtype=np.float64),
+            np.asarray(target.attach_xyz[order[m]], dtype=np.float64),
+            np.asarray(part.pose.position, dtype=np.float64),
+            np.asarray(part.pose.orientation, dtype=np.float64),
+            Symmetry.parse(part.symmetry),
+        )
+        for m, part in enumerate(parts)
+    ]
+    match = match_pair(
+        q, labels, sample.tool.pose.orientation, Symmetry.parse(tool_symmetry(sample))
+    )
+    uv = np.asarray(target.attach_uv, dtype=np.float64)[list(order)]
+    moved = sample.camera.project(match.points) - sample.camera.project(
+        np.stack([lab.point for lab in labels])
+    )
+    return uv + moved, [float(r) for r in match.rot_deg]
 
 
 def summarise(scores: Sequence[SampleScore]) -> dict[str, Any]:
@@ -241,6 +240,7 @@ def summarise(scores: Sequence[SampleScore]) -> dict[str, Any]:
         return float(np.mean(v)) if v else None
 
     detections = [d for s in scores for d in s.detections]
+    rot = [r for s in scores for r in s.rot_parts]
     ap = average_precision(detections, sum(s.n_gt for s in scores)) if n else None
     return {
         "samples": n,
@@ -253,6 +253,8 @@ def summarise(scores: Sequence[SampleScore]) -> dict[str, Any]:
         "ape_euclid_px": mean([s.ape_euclid for s in scores]),
         "rqe": mean([s.rqe for s in scores]),
         "rot_deg": mean([s.rot_deg for s in scores]),
+        "rot_deg_median": float(np.median(rot)) if rot else None,
+        "rot_acc_30": float(np.mean([r <= ROT_ACCURATE_DEG for r in rot])) if rot else None,
         "box_ap50": ap,
         "geometry_samples": sum(s.ape_abs is not None for s in scores),
     }

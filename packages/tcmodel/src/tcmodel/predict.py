@@ -6,6 +6,7 @@ pixels of the depth maps given, boxes ranked by objectness and pairs ranked by f
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from tcgen import Camera, Pose, Sample
 from .checkpoint import build_model, read_checkpoint
 from .config import ModelConfig
 from .metrics import Prediction
-from .model.transform import prepare_depth
+from .model.transform import prepare_depth, scale_boxes
 
 
 def to_native(out: dict[str, Any], scale: tuple[float, float]) -> Prediction:
@@ -110,22 +111,39 @@ class Predictor:
 
     @torch.no_grad()
     def predict(
-        self, tool_depth: np.ndarray, parts_depth: np.ndarray, camera: Camera | dict | None = None
+        self,
+        tool_depth: np.ndarray,
+        parts_depth: np.ndarray,
+        camera: Camera | dict | None = None,
+        boxes: tuple[Sequence[float], Sequence[Sequence[float]]] | None = None,
     ) -> Result:
         """Depth maps (H, W), uint16 millimetres or float metres, of the same camera; with the
         camera (a `tcgen.Camera` or the `/camera` dict of a sample), attach points also come as
-        camera-frame points."""
+        camera-frame points. `boxes` (the tool's box, the parts' boxes, in the depth maps'
+        pixels) replace the detections: the pairs are those boxes' pairs, in their order."""
         if isinstance(camera, dict):
             pose = camera.get("pose_world") or {"position": [0, 0, 0], "orientation": [0, 0, 0, 1]}
             camera = Camera(camera["width"], camera["height"], list(camera["K"]), Pose(**pose))
         tool_d, parts_d = _metres(tool_depth), _metres(parts_depth)
         tool, scale = prepare_depth(tool_d, self.cfg.input_size, self.cfg.depth_scale)
         parts, _ = prepare_depth(parts_d, self.cfg.input_size, self.cfg.depth_scale)
-        out = self.model(tool[None].to(self.device), parts[None].to(self.device))
+        given = None
+        if boxes is not None:
+            tool_box = torch.tensor(boxes[0], dtype=torch.float32).reshape(1, 4)
+            part_boxes = torch.tensor(boxes[1], dtype=torch.float32).reshape(-1, 4)
+            if len(part_boxes) < 2:
+                raise ValueError(f"a pair needs two part boxes; got {len(part_boxes)}")
+            given = (
+                [scale_boxes(tool_box, *scale).to(self.device)],
+                [scale_boxes(part_boxes, *scale).to(self.device)],
+            )
+        out = self.model(tool[None].to(self.device), parts[None].to(self.device), boxes=given)
         return Result(to_native(out.sample(0), scale), parts_d, camera)
 
-    def predict_sample(self, sample: Sample) -> Result:
-        return self.predict(sample.tool_depth, sample.parts_depth, sample.camera)
+    def predict_sample(self, sample: Sample, gt_boxes: bool = False) -> Result:
+        """The prediction on one sample; `gt_boxes` on its labelled boxes, not detected ones."""
+        boxes = (sample.tool.box, [p.box for p in sample.parts]) if gt_boxes else None
+        return self.predict(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
 
 
 def load(

@@ -19,6 +19,15 @@ def _quat_z(angle: float) -> list[float]:
     return q if q[3] >= 0 else [-c for c in q]
 
 
+# a block is a cuboid about its centre (its pose's origin): the half turns about its three axes
+# map it onto itself (schema 2's symmetry, in the block's own frame)
+BLOCK_SYMMETRY = {
+    "center": [0.0, 0.0, 0.0],
+    "axis": None,
+    "turns": [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+}
+
+
 def _draw(depth: np.ndarray, mask: np.ndarray, box: list[int], height: float, mask_id: int) -> None:
     x1, y1, x2, y2 = box
     depth[y1:y2, x1:x2] -= height
@@ -117,7 +126,7 @@ def make_sample(
                 mask_id=slot + 1,
                 pose=Pose(centre, _quat_z(angle)),
                 visible_fraction=1.0,
-                symmetry={"type": "axial", "axis": [1.0, 0.0, 0.0]} if role == "handle" else None,
+                symmetry=BLOCK_SYMMETRY,
             )
         )
     roles = {int(np.where(order == k)[0][0]): specs[k][3] for k in range(n)}

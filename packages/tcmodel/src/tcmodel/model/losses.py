@@ -4,6 +4,11 @@
   class, because which pair is best depends on the others on the table, not on a pair alone;
 - attach: L1 on the attach points in units of each part's RoI, only on pairs with fitness > 0;
 - quaternion: L1 to the nearer of q and -q (both are the same rotation), same pairs.
+
+A symmetric part or tool has several labels that build the same tool (`tcmodel.symmetry`); the
+targets list them, padded, and both geometry losses are taken to the nearest of them: for each
+tool turn, each part's nearest equivalent (attach point and rotation together), then the tool
+turn with the least sum over the two parts. Without a symmetry there is one, the label.
 """
 
 from __future__ import annotations
@@ -20,6 +25,67 @@ def quaternion_l1(pred: Tensor, target: Tensor) -> Tensor:
     plus = (pred - target).abs().mean(-1)
     minus = (pred + target).abs().mean(-1)
     return torch.minimum(plus, minus)
+
+
+def quat_mul(a: Tensor, b: Tensor) -> Tensor:
+    """Hamilton product of (..., 4) (x, y, z, w) quaternions, broadcast."""
+    x1, y1, z1, w1 = a.unbind(-1)
+    x2, y2, z2, w2 = b.unbind(-1)
+    return torch.stack(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ],
+        -1,
+    )
+
+
+def pad_cat(tensors: list[Tensor], dim: int, value: float | bool) -> Tensor:
+    """Tensors padded with `value` along `dim` to the longest, concatenated along dim 0."""
+    n = max(t.shape[dim] for t in tensors)
+    out = []
+    for t in tensors:
+        shape = list(t.shape)
+        shape[dim] = n - t.shape[dim]
+        out.append(torch.cat([t, t.new_full(shape, value)], dim))
+    return torch.cat(out)
+
+
+def geometry_losses(
+    uv: Tensor,
+    scale: Tensor,
+    q: Tensor,
+    equiv_uv: Tensor,
+    equiv_q: Tensor,
+    equiv_valid: Tensor,
+    turns: Tensor,
+    turns_valid: Tensor,
+    weights: tuple[float, float] = (1.0, 1.0),
+) -> tuple[Tensor, Tensor]:
+    """(attach, quaternion) losses of P pairs to their nearest equivalent labels.
+
+    uv, scale: (P, 2, 2) predicted attach points and RoI sides; q: (P, 2, 4). equiv_uv, equiv_q,
+    equiv_valid: (P, 2, E, ...) each part's equivalents under its own turns; turns, turns_valid:
+    (P, G, ...) the tool's turns, left factors of both parts' quaternions.
+    """
+    labels_q = quat_mul(turns[:, :, None, None], equiv_q[:, None])  # (P, G, 2, E, 4)
+    with torch.no_grad():
+        attach = ((uv[:, :, None] - equiv_uv).abs() / scale[:, :, None]).mean(-1)  # (P, 2, E)
+        cost = weights[0] * attach[:, None] + weights[1] * quaternion_l1(
+            q[:, None, :, None], labels_q
+        )
+        cost = cost.masked_fill(~(equiv_valid[:, None] & turns_valid[:, :, None, None]), torch.inf)
+        part_cost, e = cost.min(-1)  # (P, G, 2)
+        g = part_cost.sum(-1).argmin(-1)  # (P,)
+    rows = torch.arange(len(g), device=g.device)[:, None]
+    m = torch.arange(2, device=g.device)[None]
+    e = e[rows[:, 0], g]  # (P, 2)
+    target_uv = equiv_uv[rows, m, e]
+    target_q = labels_q[rows, g[:, None], m, e]
+    attach_loss = ((uv - target_uv).abs() / scale).mean()
+    return attach_loss, quaternion_l1(q, target_q).mean()
 
 
 def fitness_loss(log_scores: Tensor, target_rows: Tensor) -> Tensor:
@@ -48,11 +114,23 @@ class Criterion(nn.Module):
 
         geometry = torch.cat([t["geometry"] for t in targets])
         if bool(geometry.any()):
-            uv = torch.cat([t["attach_uv"] for t in targets])[geometry]
-            q = torch.cat([t["quaternions"] for t in targets])[geometry]
-            err = (out.attach_uv[geometry] - uv).abs() / out.attach_scale[geometry]
-            losses["attach"] = err.mean()
-            losses["quaternion"] = quaternion_l1(out.quaternions[geometry], q).mean()
+            turns = pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0)[out.owner][geometry]
+            turns_valid = pad_cat(
+                [torch.ones_like(t["tool_turns"][None, :, 0], dtype=torch.bool) for t in targets],
+                1,
+                False,
+            )[out.owner][geometry]
+            losses["attach"], losses["quaternion"] = geometry_losses(
+                out.attach_uv[geometry],
+                out.attach_scale[geometry],
+                out.quaternions[geometry],
+                pad_cat([t["equiv_uv"] for t in targets], 2, 0.0)[geometry],
+                pad_cat([t["equiv_q"] for t in targets], 2, 0.0)[geometry],
+                pad_cat([t["equiv_valid"] for t in targets], 2, False)[geometry],
+                turns,
+                turns_valid,
+                (self.weights["attach"], self.weights["quaternion"]),
+            )
         else:  # keep every head in the graph so DDP sees the same parameters on every rank
             zero = (out.attach_uv.sum() + out.quaternions.sum()) * 0.0
             losses["attach"] = zero

@@ -8,7 +8,15 @@ from torch import Tensor
 from torchvision.ops import box_iou
 
 # per-pair target entries, rows in the model's pair order (0,1), (0,2), ..., (1,2), ...
-PAIR_KEYS = ("fitness", "attach_uv", "quaternions", "geometry")
+PAIR_KEYS = (
+    "fitness",
+    "attach_uv",
+    "quaternions",
+    "geometry",
+    "equiv_uv",
+    "equiv_q",
+    "equiv_valid",
+)
 
 
 def jitter_boxes(boxes: Tensor, sigma: float, size: tuple[int, int]) -> Tensor:

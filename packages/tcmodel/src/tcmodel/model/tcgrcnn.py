@@ -60,14 +60,47 @@ class TCGRCNN(nn.Module):
         return out
 
     def forward(
-        self, tool: Tensor, parts: Tensor, targets: list[dict[str, Tensor]] | None = None
+        self,
+        tool: Tensor,
+        parts: Tensor,
+        targets: list[dict[str, Tensor]] | None = None,
+        boxes: tuple[list[Tensor], list[Tensor]] | None = None,
     ) -> TCOutput:
         """tool, parts: (B, 1, h, w) prepared depth. With targets, the pair branch reads the
-        ground-truth boxes (jittered while training) and the losses are filled in."""
-        b = tool.shape[0]
-        size = (int(tool.shape[-1]), int(tool.shape[-2]))
+        ground-truth boxes (jittered while training) and the losses are filled in. With `boxes`
+        instead, (tool (1, 4), parts (n, 4)) per sample in input pixels, the pair branch reads
+        those and no box is detected (geometry judged apart from detection: --gt-boxes)."""
+        if targets is not None and boxes is not None:
+            raise ValueError("give targets (training) or boxes (--gt-boxes), not both")
         features = self.trunk(torch.cat([tool, parts]))
+        if boxes is not None:
+            return self.pair_branch(features, list(boxes[0]), list(boxes[1]), None, None)
+        tool_boxes, tool_scores, part_boxes, part_scores, targets, losses = self.detect(
+            tool, parts, features, targets
+        )
+        result = self.pair_branch(features, tool_boxes, part_boxes, tool_scores, part_scores)
+        if targets is not None:
+            result.losses = {**losses, **self.criterion(result, targets)}
+        return result
 
+    def detect(
+        self,
+        tool: Tensor,
+        parts: Tensor,
+        features: Tensor,
+        targets: list[dict[str, Tensor]] | None,
+    ) -> tuple[
+        list[Tensor],
+        list[Tensor] | None,
+        list[Tensor],
+        list[Tensor] | None,
+        list[dict[str, Tensor]] | None,
+        dict[str, Tensor],
+    ]:
+        """RPN and box stage -> (tool boxes, their scores, part boxes, their scores, the targets
+        with any false detections added, the detection losses); with targets the boxes are the
+        ground truth's, jittered while training, and carry no scores."""
+        size = (int(tool.shape[-1]), int(tool.shape[-2]))
         box_targets = None
         if targets is not None:
             box_targets = [t["tool_box"] for t in targets] + [t["part_boxes"] for t in targets]
@@ -75,7 +108,7 @@ class TCGRCNN(nn.Module):
                 {"boxes": b, "labels": b.new_ones(len(b), dtype=torch.int64)} for b in box_targets
             ]
         images = image_list(torch.cat([tool, parts]))
-        proposals, objectness, rpn_losses = self.rpn(images, {"0": features}, box_targets)
+        proposals, objectness, losses = self.rpn(images, {"0": features}, box_targets)
         detections, box_losses = self.box_head(
             {"0": features},
             proposals,
@@ -83,35 +116,47 @@ class TCGRCNN(nn.Module):
             box_targets if self.training else None,
         )
         if box_losses:
-            rpn_losses["box_class"] = box_losses["loss_classifier"]
-            rpn_losses["box_reg"] = box_losses["loss_box_reg"]
+            losses["box_class"] = box_losses["loss_classifier"]
+            losses["box_reg"] = box_losses["loss_box_reg"]
 
         if targets is None:
             tool_boxes, tool_scores, part_boxes, part_scores = self.detector(
                 [d["boxes"] for d in detections], [d["scores"] for d in detections], size
             )
-        else:
-            sigma = self.cfg.box_jitter if self.training else 0.0
-            if self.training and self.cfg.hard_negatives > 0:
-                targets = self.add_false_detections(proposals, objectness, targets, size)
-            tool_boxes = [jitter_boxes(t["tool_box"], sigma, size) for t in targets]
-            part_boxes = [jitter_boxes(t["part_boxes"], sigma, size) for t in targets]
-            tool_scores = part_scores = None
+            return tool_boxes, tool_scores, part_boxes, part_scores, None, losses
+        sigma = self.cfg.box_jitter if self.training else 0.0
+        if self.training and self.cfg.hard_negatives > 0:
+            targets = self.add_false_detections(proposals, objectness, targets, size)
+        tool_boxes = [jitter_boxes(t["tool_box"], sigma, size) for t in targets]
+        part_boxes = [jitter_boxes(t["part_boxes"], sigma, size) for t in targets]
+        return tool_boxes, None, part_boxes, None, targets, losses
 
+    def pair_branch(
+        self,
+        features: Tensor,
+        tool_boxes: list[Tensor],
+        part_boxes: list[Tensor],
+        tool_scores: list[Tensor] | None,
+        part_scores: list[Tensor] | None,
+    ) -> TCOutput:
+        """RoIs, pair features, relation and heads on the given boxes (features: the trunk's, the
+        B tool images then the B parts images)."""
+        b = len(tool_boxes)
+        device = features.device
         tool_pooled, _ = self.rois(features[:b], tool_boxes, "tool")
         part_pooled, part_rois = self.rois(features[b:], part_boxes, "part")
         counts = [len(p) for p in part_boxes]
-        pairs, owner = enumerate_pairs(counts, device=tool.device)
+        pairs, owner = enumerate_pairs(counts, device=device)
         phi = self.pair_features(part_pooled, tool_pooled, counts, pairs, owner)
         out = self.heads(self.relation(phi, owner))
 
         # attach points are regressed in units of each part's RoI, about its box centre
-        first = torch.tensor([0, *counts], device=tool.device).cumsum(0)[:-1]
+        first = torch.tensor([0, *counts], device=device).cumsum(0)[:-1]
         index = first[owner][:, None] + pairs  # (P, 2) rows of the concatenated part boxes
         boxes = torch.cat(part_boxes)[index]
         centre = (boxes[..., :2] + boxes[..., 2:]) / 2
         scale = (part_rois[index][..., 2:] - part_rois[index][..., :2]).clamp(min=1.0)
-        result = TCOutput(
+        return TCOutput(
             tool_boxes=tool_boxes,
             part_boxes=part_boxes,
             tool_scores=tool_scores,
@@ -124,6 +169,3 @@ class TCGRCNN(nn.Module):
             attach_scale=scale,
             quaternions=out.quaternions,
         )
-        if targets is not None:
-            result.losses = {**rpn_losses, **self.criterion(result, targets)}
-        return result
