@@ -249,7 +249,7 @@ def test_empty_glob(tmp_path, capsys):
 
 def test_shard_of_another_schema(trained_ckpt, val_dir, tmp_path, capsys):
     raw = next(val_dir.glob("*.mcap")).read_bytes()
-    key = b"schema_version\x01\x00\x00\x001"
+    key = b"schema_version\x01\x00\x00\x002"
     i = raw.index(key) + len(key) - 1
     bad = tmp_path / "v9.mcap"
     bad.write_bytes(raw[:i] + b"9" + raw[i + 1 :])
@@ -289,3 +289,124 @@ def test_predict_takes_a_camera_dict(trained_ckpt, samples):
     result = tcmodel.load(trained_ckpt).predict(s.tool_depth, s.parts_depth, asdict(s.camera))
     xyz = result.to_dict()["pairs"][0]["attach_xyz"]
     assert any(p is not None and p[2] > 0.5 for p in xyz)  # metres in front of the camera
+
+
+def _interrupted_job(directory, listed_shards: int, n: int):
+    """A job directory as a killed `tcgen shard` leaves it: some shards, a manifest saying
+    `complete: false`."""
+    from tcgen import GeneratorConfig
+    from tcgen.shards import Manifest, ShardEntry, write_shard
+    from tcmodel.synthetic import make_sample
+
+    config = GeneratorConfig(resolution=(160, 120), noise="gaussian").to_dict()
+    directory.mkdir()
+    entries = []
+    for i in range(listed_shards):
+        name = f"shard-{i:06d}.mcap"
+        info = write_shard(directory / name, [make_sample(1, k) for k in range(4 * i, 4 * i + 4)],
+                           config, 1)  # fmt: skip
+        entries.append(ShardEntry(name, (info.first, info.last), 4, info.bytes, info.sha256))
+    Manifest("test", 1, 1, n, 4, config, entries).save(directory)
+    return directory
+
+
+@pytest.mark.parametrize("command", ["eval", "train"])
+def test_an_incomplete_job_is_refused_unless_allowed(trained_ckpt, tmp_path, capsys, command):
+    job = _interrupted_job(tmp_path / "job", 2, 12)
+    out = tmp_path / ("report.json" if command == "eval" else "run")
+    argv = ["--shards", str(job), "--out", str(out)]
+    argv += ["--ckpt", str(trained_ckpt)] if command == "eval" else ["--preset", "tiny"]
+    argv += ["--steps", "1", "--no-progress"] if command == "train" else []
+    assert main([command, *argv]) == 2
+    err = capsys.readouterr().err
+    assert "incomplete job" in err and "lists 8 of its 12 samples" in err
+    assert not (out if command == "eval" else out / "last.pt").exists()
+    assert main([command, *argv, "--allow-incomplete"]) == 0
+    assert "reading an incomplete job, 8 of its 12 samples" in capsys.readouterr().err
+    if command == "eval":
+        assert json.loads(out.read_text())["samples"] == 8
+
+
+def _flip_tensor_bytes(path, count: int = 64) -> None:
+    """Flip `count` bytes in the middle of the largest tensor stored in a torch zip checkpoint:
+    torch loads such a file without a complaint."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        info = max((i for i in z.infolist() if "/data/" in i.filename), key=lambda i: i.file_size)
+    data = bytearray(path.read_bytes())
+    name_len, extra_len = int.from_bytes(data[info.header_offset + 26 : info.header_offset + 28],
+                                         "little"), int.from_bytes(
+        data[info.header_offset + 28 : info.header_offset + 30], "little")  # fmt: skip
+    start = info.header_offset + 30 + name_len + extra_len + info.file_size // 2
+    for i in range(start, start + count):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_a_checkpoint_with_flipped_bytes_is_refused(trained_ckpt, val_dir, tmp_path, capsys):
+    import torch
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(trained_ckpt.read_bytes())
+    _flip_tensor_bytes(bad)
+    torch.load(bad, weights_only=True)  # torch itself notices nothing
+    out = tmp_path / "report.json"
+    assert main(["eval", "--shards", str(val_dir), "--ckpt", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad} is corrupt: its tensors do not match the sha256" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_a_checkpoint_of_the_wrong_shapes_is_named(trained_ckpt, val_dir, tmp_path, capsys):
+    from tcmodel.checkpoint import read_checkpoint, save_checkpoint
+
+    ckpt = read_checkpoint(trained_ckpt)
+    name, tensor = next((k, v) for k, v in ckpt["model"].items() if v.ndim == 4)
+    weights = {**ckpt["model"], name: tensor[..., :3, :3].clone()}  # a smaller kernel
+    bad = save_checkpoint(
+        tmp_path / "shapes.pt", {"model_config": ckpt["model_config"], "model": weights}
+    )
+    out = tmp_path / "report.json"
+    assert main(["eval", "--shards", str(val_dir), "--ckpt", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "do not fit a tc-grcnn-sr model" in err and f"e.g. {name} is" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--device", "bogus"], "'bogus' is not a device"),
+        (["--device", "cuda:7"], "'cuda:7':"),
+        (["--limit", "-5"], "-5 is not at least 1"),
+        (["--limit", "0"], "0 is not at least 1"),
+    ],
+)
+def test_eval_refuses_bad_arguments_before_work(
+    trained_ckpt, val_dir, tmp_path, capsys, extra, message
+):
+    out = tmp_path / "report.json"
+    argv = ["eval", "--shards", str(val_dir), "--ckpt", str(trained_ckpt), "--out", str(out)]
+    with pytest.raises(SystemExit) as e:
+        main([*argv, *extra])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_eval_checks_its_out_before_evaluating(trained_ckpt, val_dir, tmp_path, capsys):
+    """An --out under a file: refused at once, where it was found after the whole evaluation."""
+    import time
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out = blocker / "report.json"
+    argv = ["eval", "--shards", str(val_dir), "--ckpt", str(trained_ckpt), "--out", str(out)]
+    started = time.monotonic()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"cannot write {out}" in err and "Traceback" not in err
+    assert "TC-GRCNN" not in capsys.readouterr().out  # no table: nothing was evaluated
+    assert time.monotonic() - started < 5
+    assert main([*argv[:-1], str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err

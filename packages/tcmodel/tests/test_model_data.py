@@ -104,7 +104,7 @@ def test_empty_glob_is_a_clear_error(tmp_path):
 
 def test_shard_of_another_schema_version_is_a_clear_error(shard_dir, tmp_path):
     raw = (shard_dir / "shard-000000.mcap").read_bytes()
-    key = b"schema_version\x01\x00\x00\x001"
+    key = b"schema_version\x01\x00\x00\x002"
     i = raw.index(key)
     bad = bytearray(raw)
     bad[i + len(key) - 1] = ord("9")
@@ -183,7 +183,7 @@ def test_targets_list_each_parts_equivalent_labels_the_label_first(samples):
     assert t["equiv_valid"][k].all() and not t["equiv_valid"][~t["geometry"]].any()
     assert torch.equal(t["equiv_uv"][k, :, 0], t["attach_uv"][k])
     assert torch.equal(t["equiv_q"][k, :, 0], t["quaternions"][k])
-    assert t["tool_turns"].tolist() == [[0.0, 0.0, 0.0, 1.0]]  # no tool symmetry in schema 1
+    assert t["tool_turns"].tolist() == [[0.0, 0.0, 0.0, 1.0]]  # the tool's symmetry: unknown
     # the vertical half turn moves the attach point to the block's other end: another pixel
     assert (t["equiv_uv"][k, 0] - t["equiv_uv"][k, 0, :1]).abs().sum(-1).max() > 5
     for seed in range(3):

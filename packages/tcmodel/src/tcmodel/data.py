@@ -8,6 +8,7 @@ consumer), so resuming is replaying the order and skipping what was already cons
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,15 +18,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from tcgen import Sample
-from tcgen.sample import SCHEMA_VERSION
+from tcgen.sample import READABLE_VERSIONS, SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
 
 from .model.transform import prepare_depth, scale_boxes, scale_points
 from .symmetry import Symmetry, label_equivalents, tool_turns
-
-
-def tool_symmetry(sample: Sample) -> dict[str, Any] | None:
-    return getattr(sample.tool, "symmetry", None)  # TEMP until schema 2
 
 
 class Reader(Protocol):
@@ -43,12 +40,17 @@ class DataError(ValueError):
     """Shards that cannot be trained or evaluated on; the message says which and why."""
 
 
-def resolve(spec: str | Path | Sequence[str | Path]) -> list[Path]:
-    """Shard files of a glob, a directory, a file or a list, through tcgen's reader."""
+def resolve(spec: str | Path | Sequence[str | Path], allow_incomplete: bool = False) -> list[Path]:
+    """Shard files of a glob, a directory, a file or a list, through tcgen's reader. A job that
+    is not complete is refused (tcgen's IncompleteJobError, listed and expected counts) unless
+    `allow_incomplete`, and then a warning on stderr says how much of it there is."""
     from tcgen.shards import resolve_shards
 
+    def note(message: str) -> None:
+        print(f"tcmodel: warning: {message}", file=sys.stderr)
+
     try:
-        return list(resolve_shards(spec))
+        return list(resolve_shards(spec, allow_incomplete=allow_incomplete, note=note))
     except FileNotFoundError as e:
         raise DataError(f"no shards found for {spec!s}: {e}") from None
 
@@ -184,7 +186,7 @@ def encode(
         "equiv_q": equiv_q,
         "equiv_valid": equiv_valid,
         "tool_turns": torch.tensor(
-            tool_turns(sample.tool.pose.orientation, Symmetry.parse(tool_symmetry(sample))),
+            tool_turns(sample.tool.pose.orientation, Symmetry.parse(sample.tool.symmetry)),
             dtype=torch.float32,
         ),
     }
@@ -331,11 +333,11 @@ class ShardDataset(IterableDataset):
         self.scenes = [list(r.scene_indices) for r in readers]
         self.metadata = [dict(r.metadata) for r in readers]
         for p, m in zip(self.paths, self.metadata, strict=True):
-            version = str(m.get("schema_version", SCHEMA_VERSION))
-            if version != str(SCHEMA_VERSION):
+            version = int(m.get("schema_version", SCHEMA_VERSION))
+            if version not in READABLE_VERSIONS:
                 raise DataError(
-                    f"shard {p} has schema_version {version}; "
-                    f"tcmodel reads version {SCHEMA_VERSION}"
+                    f"shard {p} has schema_version {version}; tcmodel reads versions "
+                    f"{', '.join(map(str, READABLE_VERSIONS))}"
                 )
         self.input_size = tuple(input_size)
         self.depth_scale = depth_scale

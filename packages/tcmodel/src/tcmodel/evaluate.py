@@ -22,13 +22,16 @@ WARMUP = 3
 
 
 def iter_samples(
-    shards: str | Path | Sequence[str | Path], limit: int | None = None
+    shards: str | Path | Sequence[str | Path],
+    limit: int | None = None,
+    allow_incomplete: bool = False,
 ) -> Iterator[Sample]:
-    """Samples of the shards in order (shard by shard, scene order), at most `limit`."""
+    """Samples of the shards in order (shard by shard, scene order), at most `limit`; an
+    incomplete job only if `allow_incomplete`."""
     from .data import open_reader, resolve
 
     n = 0
-    for path in resolve(shards):
+    for path in resolve(shards, allow_incomplete):
         for sample in open_reader(path):  # type: ignore[attr-defined]
             if limit is not None and n >= limit:
                 return
@@ -74,10 +77,11 @@ def evaluate_checkpoint(
     shards: str | Path | Sequence[str | Path],
     limit: int | None = None,
     device: str = "cpu",
+    allow_incomplete: bool = False,
     gt_boxes: bool = False,
 ) -> dict[str, Any]:
     predictor = load(ckpt, device=device)
-    report = evaluate(predictor, iter_samples(shards, limit), gt_boxes=gt_boxes)
+    report = evaluate(predictor, iter_samples(shards, limit, allow_incomplete), gt_boxes=gt_boxes)
     report["ckpt"] = str(ckpt)
     return report
 

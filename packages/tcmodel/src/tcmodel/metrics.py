@@ -17,11 +17,6 @@ from tcgen import Sample
 
 from .symmetry import PartLabel, Symmetry, match_pair, match_part
 
-
-def tool_symmetry(sample: Sample) -> dict[str, Any] | None:
-    return getattr(sample.tool, "symmetry", None)  # TEMP until schema 2
-
-
 THRESHOLDS = (0.5, 0.7, 0.9)
 IOU_MATCH = 0.5
 ROT_ACCURATE_DEG = 30.0  # rot_acc_30: a target part's rotation within this, symmetry-aware
@@ -222,7 +217,7 @@ def nearest_label(
         for m, part in enumerate(parts)
     ]
     match = match_pair(
-        q, labels, sample.tool.pose.orientation, Symmetry.parse(tool_symmetry(sample))
+        q, labels, sample.tool.pose.orientation, Symmetry.parse(sample.tool.symmetry)
     )
     uv = np.asarray(target.attach_uv, dtype=np.float64)[list(order)]
     moved = sample.camera.project(match.points) - sample.camera.project(

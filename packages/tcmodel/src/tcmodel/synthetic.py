@@ -11,21 +11,20 @@ import math
 
 import numpy as np
 from tcgen import Camera, PairLabel, PartLabel, Pose, Sample, ToolLabel
+from tcgen.sample import SCHEMA_VERSION
+
+# every part is a box about its pose: its three half turns map it onto itself
+BLOCK_SYMMETRY = {
+    "center": [0.0, 0.0, 0.0],
+    "axis": None,
+    "turns": [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
+}
 
 
 def _quat_z(angle: float) -> list[float]:
     """Rotation about the camera's z axis as (x, y, z, w), w >= 0."""
     q = [0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2)]
     return q if q[3] >= 0 else [-c for c in q]
-
-
-# a block is a cuboid about its centre (its pose's origin): the half turns about its three axes
-# map it onto itself (schema 2's symmetry, in the block's own frame)
-BLOCK_SYMMETRY = {
-    "center": [0.0, 0.0, 0.0],
-    "axis": None,
-    "turns": [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]],
-}
 
 
 def _draw(depth: np.ndarray, mask: np.ndarray, box: list[int], height: float, mask_id: int) -> None:
@@ -180,7 +179,11 @@ class MemoryReader:
     def __init__(self, samples: list[Sample], metadata: dict | None = None) -> None:
         self._by_index = {s.scene_index: s for s in samples}
         self.scene_indices = [s.scene_index for s in samples]
-        self.metadata = metadata or {"schema_version": 1, "config": {}, "seed": samples[0].job_seed}
+        self.metadata = metadata or {
+            "schema_version": SCHEMA_VERSION,
+            "config": {},
+            "seed": samples[0].job_seed,
+        }
 
     def __len__(self) -> int:
         return len(self.scene_indices)
