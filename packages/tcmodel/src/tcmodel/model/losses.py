@@ -70,8 +70,8 @@ def geometry_losses(
     equiv_valid: (P, 2, E, ...) each part's equivalents under its own turns; turns, turns_valid:
     (P, G, ...) the tool's turns, left factors of both parts' quaternions.
     """
-    labels_q = quat_mul(turns[:, :, None, None], equiv_q[:, None])  # (P, G, 2, E, 4)
-    with torch.no_grad():
+    with torch.no_grad():  # which label is nearest: the labels carry no gradient, the choice none
+        labels_q = quat_mul(turns[:, :, None, None], equiv_q[:, None])  # (P, G, 2, E, 4)
         attach = ((uv[:, :, None] - equiv_uv).abs() / scale[:, :, None]).mean(-1)  # (P, 2, E)
         cost = weights[0] * attach[:, None] + weights[1] * quaternion_l1(
             q[:, None, :, None], labels_q
