@@ -92,6 +92,11 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="read a job whose manifest is not complete (an interrupted run), saying so",
     )
+    p.add_argument(
+        "--gt-boxes",
+        action="store_true",
+        help="pairs of the labelled boxes, not the detector's: fitness and geometry alone",
+    )
     p.set_defaults(func=_eval)
 
 
@@ -102,7 +107,9 @@ def _eval(args: argparse.Namespace) -> int:
     if len(args.ckpt) > 1:
         check_writable(args.out.with_suffix(".md"))
     reports = [
-        evaluate_checkpoint(c, args.shards, args.limit, args.device, args.allow_incomplete)
+        evaluate_checkpoint(
+            c, args.shards, args.limit, args.device, args.allow_incomplete, args.gt_boxes
+        )
         for c in args.ckpt
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)

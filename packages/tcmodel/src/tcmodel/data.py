@@ -22,6 +22,7 @@ from tcgen.sample import READABLE_VERSIONS, SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
 
 from .model.transform import prepare_depth, scale_boxes, scale_points
+from .symmetry import Symmetry, label_equivalents, tool_turns
 
 
 class Reader(Protocol):
@@ -69,42 +70,45 @@ def open_reader(path: Path) -> Reader:
 
 @dataclass
 class Augment:
-    """Optional depth augmentation: extra Gaussian noise (metres) and a zoom about the centre."""
+    """Optional depth augmentation: extra Gaussian noise (metres) and a zoom about the centre.
+
+    Each image draws its own zoom; `encode` moves each image's labels with that image's zoom.
+    """
 
     noise: float = 0.002
     zoom: float = 0.1  # scale drawn from [1 - zoom, 1 + zoom]
 
     def __call__(
-        self,
-        x: torch.Tensor,
-        target: dict[str, torch.Tensor],
-        rng: np.random.Generator,
-        depth_scale: float,
-    ) -> torch.Tensor:
+        self, x: torch.Tensor, rng: np.random.Generator, depth_scale: float
+    ) -> tuple[torch.Tensor, float]:
+        """(1, h, w) image -> (the augmented image, the zoom it was given: 1.0 for none)."""
         if self.noise > 0:
             noise = torch.from_numpy(
                 rng.normal(0, self.noise / depth_scale, x.shape).astype(np.float32)
             )
             x = x + noise * (x != 0)
+        s = 1.0
         if self.zoom > 0:
             s = float(rng.uniform(1 - self.zoom, 1 + self.zoom))
             x = zoom(x, s)
-            _, h, w = x.shape
-            c = torch.tensor([w / 2, h / 2])
-            for key in ("tool_box", "part_boxes"):
-                b = target[key].view(-1, 2, 2)
-                b = ((b - c) * s + c).view(-1, 4)
-                target[key] = torch.stack(
-                    [
-                        b[:, 0].clamp(0, w),
-                        b[:, 1].clamp(0, h),
-                        b[:, 2].clamp(0, w),
-                        b[:, 3].clamp(0, h),
-                    ],
-                    1,
-                )
-            target["attach_uv"] = (target["attach_uv"] + 0.5 - c) * s + c - 0.5
-        return x
+        return x, s
+
+
+def zoom_boxes(boxes: torch.Tensor, s: float, size: tuple[int, int]) -> torch.Tensor:
+    """(n, 4) boxes of an image `zoom`ed by s (size (w, h)), clipped to the image."""
+    w, h = size
+    c = boxes.new_tensor([w / 2, h / 2])
+    b = ((boxes.view(-1, 2, 2) - c) * s + c).view(-1, 4)
+    return torch.stack(
+        [b[:, 0].clamp(0, w), b[:, 1].clamp(0, h), b[:, 2].clamp(0, w), b[:, 3].clamp(0, h)], 1
+    )
+
+
+def zoom_points(uv: torch.Tensor, s: float, size: tuple[int, int]) -> torch.Tensor:
+    """(..., 2) pixel centres of an image `zoom`ed by s (size (w, h))."""
+    w, h = size
+    c = uv.new_tensor([w / 2, h / 2])
+    return (uv + 0.5 - c) * s + c - 0.5
 
 
 def zoom(x: torch.Tensor, s: float) -> torch.Tensor:
@@ -154,16 +158,19 @@ def encode(
     q = torch.zeros((len(order), 2, 4))
     q[..., 3] = 1.0
     geometry = torch.zeros(len(order), dtype=torch.bool)
+    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
     for k, ((i, _), p) in enumerate(zip(order, labels, strict=True)):
         if p.fitness > 0 and p.attach_uv is not None and p.quaternions is not None:
             # labels list the geometry in the order of p.parts; the model's order is (i, j)
             flip = index[p.parts[0]] != i
             a_uv, a_q = list(p.attach_uv), list(p.quaternions)
+            equivalents[k] = label_equivalents(sample, p)
             if flip:
-                a_uv, a_q = a_uv[::-1], a_q[::-1]
+                a_uv, a_q, equivalents[k] = a_uv[::-1], a_q[::-1], equivalents[k][::-1]
             uv[k] = torch.tensor(a_uv, dtype=torch.float32)
             q[k] = torch.tensor(a_q, dtype=torch.float32)
             geometry[k] = True
+    equiv_uv, equiv_q, equiv_valid = pad_equivalents(equivalents, len(order))
     target = {
         "tool_box": scale_boxes(torch.tensor([sample.tool.box], dtype=torch.float32), sx, sy),
         "part_boxes": scale_boxes(
@@ -174,10 +181,23 @@ def encode(
         "attach_uv": scale_points(uv, sx, sy),
         "quaternions": q,
         "geometry": geometry,
+        # the labels that build the same tool (tcmodel.symmetry), the label first
+        "equiv_uv": scale_points(equiv_uv, sx, sy),
+        "equiv_q": equiv_q,
+        "equiv_valid": equiv_valid,
+        "tool_turns": torch.tensor(
+            tool_turns(sample.tool.pose.orientation, Symmetry.parse(sample.tool.symmetry)),
+            dtype=torch.float32,
+        ),
     }
-    if augment is not None:
-        tool = augment(tool, target, rng, depth_scale)
-        parts_image = augment(parts_image, target, rng, depth_scale)
+    if augment is not None:  # each image's labels follow that image's own zoom
+        size = (int(tool.shape[-1]), int(tool.shape[-2]))
+        tool, s_tool = augment(tool, rng, depth_scale)
+        parts_image, s_parts = augment(parts_image, rng, depth_scale)
+        target["tool_box"] = zoom_boxes(target["tool_box"], s_tool, size)
+        target["part_boxes"] = zoom_boxes(target["part_boxes"], s_parts, size)
+        target["attach_uv"] = zoom_points(target["attach_uv"], s_parts, size)
+        target["equiv_uv"] = zoom_points(target["equiv_uv"], s_parts, size)
     meta = {
         "job_seed": sample.job_seed,
         "scene_index": sample.scene_index,
@@ -185,6 +205,24 @@ def encode(
         "native_size": (sample.camera.width, sample.camera.height),
     }
     return {"tool": tool, "parts": parts_image, "target": target, "meta": meta}
+
+
+def pad_equivalents(
+    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray]]], pairs: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-pair, per-part equivalents (pixels, quaternions) -> (P, 2, E, 2), (P, 2, E, 4) and
+    the (P, 2, E) mask of the real ones, E the most any part has (at least 1)."""
+    e = max([len(q) for parts in equivalents.values() for _, q in parts], default=1)
+    uv = torch.zeros((pairs, 2, e, 2))
+    q = torch.zeros((pairs, 2, e, 4))
+    q[..., 3] = 1.0
+    valid = torch.zeros((pairs, 2, e), dtype=torch.bool)
+    for k, parts in equivalents.items():
+        for m, (p_uv, p_q) in enumerate(parts):
+            uv[k, m, : len(p_uv)] = torch.from_numpy(p_uv.astype(np.float32))
+            q[k, m, : len(p_q)] = torch.from_numpy(p_q.astype(np.float32))
+            valid[k, m, : len(p_q)] = True
+    return uv, q, valid
 
 
 @dataclass
