@@ -9,9 +9,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 from tcgen.config import GeneratorConfig
 from tcgen.library import tool_library
-from tcgen.symmetry import _moments, find_symmetry, self_iou
+from tcgen.symmetry import find_symmetry, principal_frame, self_iou
 from tcgen.table import draw_table
-from tcgen.tools.base import Builder, to_arrays
+from tcgen.tools.base import Builder
 
 
 def _turns(sym) -> list[np.ndarray]:
@@ -97,7 +97,7 @@ def test_the_threshold_is_a_config_field_and_lower_finds_more():
         (0.03, 0.044, 0.044), center=True
     ).translate((0.14, 0, 0))
     end_for_end = Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix()
-    assert 0.85 < self_iou(solid, end_for_end, _moments(*to_arrays(solid))[0]) < 0.99
+    assert 0.85 < self_iou(solid, end_for_end, principal_frame(solid)[0]) < 0.99
     assert not _covered(end_for_end, find_symmetry(solid, 0.99))
     assert _covered(end_for_end, find_symmetry(solid, 0.85))
     with pytest.raises(ValueError, match="symmetry_iou"):
@@ -135,7 +135,7 @@ def test_no_principal_flip_that_holds_is_missed(tables):
     for table in tables:
         for solid in [table.tool.solid, *(c.solid for c in table.candidates)]:
             sym = find_symmetry(solid)
-            centre, axes, *_ = _moments(*to_arrays(solid))
+            centre, axes = principal_frame(solid)
             for k in range(3):
                 flip = Rotation.from_rotvec(np.pi * axes[:, k]).as_matrix()
                 if self_iou(solid, flip, centre) >= 0.95:

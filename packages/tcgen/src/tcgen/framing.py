@@ -18,7 +18,7 @@ from .config import GeneratorConfig
 from .sensing.camera import look_at, random_view
 
 CAMERA_TRIES = 30
-VIEWS = 6  # random views fitted; the camera takes the one that frames the objects largest
+VIEWS = 16  # random views fitted; the camera takes the one that frames the objects largest
 IMAGE_MARGIN = 2  # pixels every object keeps from the image border
 
 

@@ -85,6 +85,13 @@ def self_iou(solid: m3d.Manifold, rotation: np.ndarray, center: np.ndarray) -> f
     return float(inter / (2 * volume - inter))
 
 
+def principal_frame(solid: m3d.Manifold) -> tuple[np.ndarray, np.ndarray]:
+    """(centre of volume, principal axes as the columns of a 3x3): the frame the candidate
+    turns are taken about."""
+    center, axes, *_ = _moments(*to_arrays(solid))
+    return center, axes
+
+
 class _Checker:
     """Decides whether turns about the centre of volume keep the solid (filter, then boolean)."""
 
@@ -154,8 +161,10 @@ def _search(solid, vertices, faces, min_iou: float) -> Symmetry:
         None,
     )
     if axis is not None:
-        flip = _turn(_unit((axis + 1) % 3), np.pi)  # with the axis, one perpendicular is all
-        kept = [flip] if check.holds(flip) else []
+        # with the axis one perpendicular flip stands for all, but a solid round only to the
+        # threshold may keep one and not the other: either one listed is the family
+        flips = (_turn(_unit((axis + j) % 3), np.pi) for j in (1, 2))
+        kept = next(([flip] for flip in flips if check.holds(flip)), [])
         axis_vector = _signed(check.axes[:, axis])
     else:
         kept = _finite_group(check)
@@ -285,4 +294,4 @@ def _floats(a) -> list[float]:
     return [float(x) for x in np.asarray(a).ravel()]
 
 
-__all__ = ["DEFAULT_MIN_IOU", "Symmetry", "find_symmetry", "self_iou"]
+__all__ = ["DEFAULT_MIN_IOU", "Symmetry", "find_symmetry", "principal_frame", "self_iou"]
