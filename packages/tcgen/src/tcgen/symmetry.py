@@ -10,13 +10,18 @@ solid's volume (through its centre of volume): 180-degree flips, 3- and 4-fold t
 continuous axis of revolution; the turns the solid keeps are closed under composition.
 
 Booleans of a solid with its own turned copy cost milliseconds (every face meets a face), so a
-candidate meets two cheap tests first. A turn with self-IoU >= t moves at most 2 (1 - t) / (1 + t)
-of the volume, so it changes no second or third volume moment by more than that share of the
-volume times the largest value the moment's monomial takes on the solid (a bound read from the
-vertices): a turn that changes one by more cannot hold. And a turn that maps the mesh onto
-itself, vertex to vertex (to MESH_TOLERANCE of its size) and face to face (a flat face
-triangulated another way counts as the same face: same outline), holds with a self-IoU
-of 1; procedural tools are mostly such meshes. Only what neither test decides takes a boolean.
+candidate meets cheaper tests first:
+
+- moments (exact): a turn with self-IoU >= t moves at most 2 (1 - t) / (1 + t) of the volume,
+  so it changes no second or third volume moment by more than that share of the volume times
+  the largest value the moment's monomial takes on the solid (a bound read from the vertices);
+- sampled points: a turn that holds keeps at least 2 t / (1 + t) of the volume in place; one
+  seen keeping ten standard errors less on SAMPLE_POINTS points inside the solid is dropped;
+- the mesh (exact): a turn that maps the mesh onto itself, vertex to vertex (to MESH_TOLERANCE
+  of its size) and face to face (a flat face triangulated another way counts as the same face:
+  same outline), holds with a self-IoU of 1; procedural tools are mostly such meshes.
+
+Only what these do not decide takes a boolean, and every turn listed has passed one.
 """
 
 from __future__ import annotations
@@ -34,10 +39,9 @@ from .sample import Symmetry
 from .tools.base import to_arrays
 
 DEFAULT_MIN_IOU = 0.95
-# turns by 180/n degrees, n = 2..8, are the worst a regular n-gon prism can do; a solid that
-# keeps all of them is round for every purpose a depth camera has
-# 45 degrees undoes the 2-, 4- and 8-fold, 30 the 3- and 6-fold, 105 the 5-fold; multiples of
-# 15 degrees keep the 24-sided circles of procedural tools exact, so a round one needs no boolean
+# a solid that keeps these turns about an axis is round: 45 degrees undoes the 2-, 4- and 8-fold
+# prisms, 30 the 3- and 6-fold, 105 the 5-fold; multiples of 15 degrees keep the 24-sided circles
+# of procedural tools exact, so a round one needs no boolean
 REVOLUTION_DEGREES = (45.0, 30.0, 105.0)
 FOLDS = (2, 3, 4)
 SAME_TURN_DEGREES = 1.0
@@ -108,7 +112,6 @@ class _Checker:
         self.moved = 2.0 * (1.0 - min_iou) / (1.0 + min_iou) * volume  # most volume a turn moves
         self.kept = 2.0 * min_iou / (1.0 + min_iou)  # least share of the volume a turn keeps
         self.inside = _points_inside(solid, vertices, faces) - self.center
-        self.booleans = 0
 
     def holds(self, R: np.ndarray) -> bool:
         """R: rotation in principal coordinates."""
@@ -118,9 +121,9 @@ class _Checker:
 
     def _points_allow(self, R: np.ndarray) -> bool:
         """Whether enough of a fixed sample of points inside the solid stay inside once turned:
-        a turn that holds keeps `kept` of the volume (0.974 at 0.95), and a sample of
-        SAMPLE_POINTS estimates that share to +-0.01; turns seen keeping under
-        POINTS_REJECT of it, ten standard errors short, are dropped without a boolean."""
+        a turn that holds keeps `kept` of the volume (0.974 at 0.95), which SAMPLE_POINTS points
+        estimate with a standard error of 0.007; a turn seen keeping POINTS_REJECT_MARGIN less,
+        ten standard errors short, is dropped without a boolean."""
         turned = self.inside @ self.to_object(R).T + self.center
         share = np.count_nonzero(self.solid.winding_number(turned)) / len(turned)
         return share >= self.kept - POINTS_REJECT_MARGIN
@@ -143,7 +146,6 @@ class _Checker:
         return not np.any(np.abs(third - self.third) > limit + 1e-18)
 
     def _iou(self, R: np.ndarray) -> float:
-        self.booleans += 1
         return self_iou(self.solid, self.to_object(R), self.center)
 
     def to_object(self, R: np.ndarray) -> np.ndarray:
