@@ -146,6 +146,10 @@ def test_inspect_and_reader_name_broken_shards(reference: Path, tmp_path: Path) 
         (["--n", "4", "--resolution", "0x0"], "--resolution"),
         (["--n", "4", "--workers", "0"], "--workers"),
         (["--n", "4", "--shard-size", "0"], "--shard-size"),
+        (["--n", "4", "--max-distance", "0.3"], "--max-distance"),
+        (["--n", "4", "--frame-slack", "0.5"], "--frame-slack"),
+        (["--n", "4", "--scatter", "2"], "--scatter"),
+        (["--n", "4", "--symmetry-iou", "1.5"], "--symmetry-iou"),
     ],
 )
 def test_bad_arguments_exit_2_and_touch_nothing(

@@ -21,6 +21,10 @@ FLAG = {
     "noise": "--noise",
     "meshes": "--meshes",
     "renderer": "--renderer",
+    "max_distance": "--max-distance",
+    "frame_slack": "--frame-slack",
+    "scatter": "--scatter",
+    "symmetry_iou": "--symmetry-iou",
 }
 
 
