@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from tcgen import GeneratorConfig
+from tcgen.camera import Camera, Pose, depth_m
 from tcgen.generate import generate_scene
 from tcgen.geometry import apply, invert
 from tcgen.sensing import intrinsics
@@ -132,3 +133,29 @@ def test_out_of_range_reads_nothing_and_millimetres_round():
 def test_sample_records_its_noise_parameters():
     scene = generate_scene(GeneratorConfig(resolution=(160, 120), noise="kinect"), 0, 0)
     assert scene.sample.noise == noise_parameters("kinect", 160)
+
+
+def test_one_camera_module_round_trips():
+    """tcgen.Camera's conversions agree with each other: a pixel back-projected at its depth
+    projects to itself, world and camera frames invert, `points` is `backproject` per pixel."""
+    camera = Camera(
+        64, 48, [50.0, 0, 31.5, 0, 52.0, 23.5, 0, 0, 1], Pose([0.1, -0.2, 0.8], [1.0, 0, 0, 0])
+    )
+    depth = np.full((48, 64), 750, dtype=np.uint16)
+    depth[10, 20] = 0  # a hole
+    np.testing.assert_array_equal(depth_m(depth)[0, 0], np.float32(0.75))
+    assert depth_m(depth_m(depth)).dtype == np.float32  # metres stay metres
+    uv = np.array([33.0, 7.0])
+    point = camera.backproject(uv, depth)
+    np.testing.assert_allclose(point[2], 0.75)
+    np.testing.assert_allclose(camera.project(point[None])[0], uv, atol=1e-9)
+    np.testing.assert_allclose(camera.points(depth)[7, 33], point, atol=1e-6)
+    assert camera.backproject(np.array([20.0, 10.0]), depth) is None
+    assert camera.backproject(np.array([99.0, 10.0]), depth) is None
+    world = camera.to_world(point[None])
+    np.testing.assert_allclose(camera.to_camera(world)[0], point, atol=1e-12)
+    np.testing.assert_allclose(
+        camera.camera_from_world @ camera.world_from_camera, np.eye(4), atol=1e-12
+    )
+    # looking straight down from 0.8 m (a half turn about x): depth 0.75 is 5 cm above z = 0
+    np.testing.assert_allclose(world[0, 2], 0.05, atol=1e-9)
