@@ -74,6 +74,11 @@ class ModelConfig:
     box_jitter: float = 0.1  # std of GT box jitter while training, as a fraction of the box size
     hard_negatives: int = 2  # false detections added to each training sample's candidates
     depth_scale: float = 0.05  # metres of height above the table that map to 1.0 at the input
+    # where rotations and attach points come from: "crop" (model/geometry.py, a CNN on a depth
+    # crop of each object) or "heads" (linear heads on the pair feature, the paper's)
+    geometry: str = "crop"
+    geometry_part: float = 240.0  # crop sides at 640 px width, scaled like the SR sides
+    geometry_tool: float = 360.0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -85,6 +90,8 @@ class ModelConfig:
             raise ConfigError(f"unknown norm {self.norm!r}; one of group, batch")
         if self.aggregate not in ("sum", "mean"):
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
+        if self.geometry not in ("crop", "heads"):
+            raise ConfigError(f"unknown geometry {self.geometry!r}; one of crop, heads")
         if self.max_parts < 2:
             raise ConfigError("max_parts must be at least 2: a pair needs two parts")
 
@@ -115,6 +122,7 @@ class ModelConfig:
         if unknown:
             raise ConfigError(f"unknown model config keys: {', '.join(unknown)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        kw.setdefault("geometry", "heads")  # checkpoints written before the geometry branch
         return cls(**kw)
 
 

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.spatial.transform import Rotation
 from tcgen import Sample
 from tcgen.sample import READABLE_VERSIONS, SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
@@ -171,6 +172,9 @@ def encode(
             q[k] = torch.tensor(a_q, dtype=torch.float32)
             geometry[k] = True
     equiv_uv, equiv_q, equiv_valid = pad_equivalents(equivalents, len(order))
+    obj_uv, obj_q, obj_valid = object_equivalents(
+        equiv_uv, equiv_q, equiv_valid, order, n, sample.tool.pose.orientation
+    )
     target = {
         "tool_box": scale_boxes(torch.tensor([sample.tool.box], dtype=torch.float32), sx, sy),
         "part_boxes": scale_boxes(
@@ -185,6 +189,11 @@ def encode(
         "equiv_uv": scale_points(equiv_uv, sx, sy),
         "equiv_q": equiv_q,
         "equiv_valid": equiv_valid,
+        # the same per object, for the geometry branch: each part's R_k (not R_tool R_k^T)
+        "obj_uv": scale_points(obj_uv, sx, sy),
+        "obj_q": obj_q,
+        "obj_valid": obj_valid,
+        "tool_q": torch.tensor(sample.tool.pose.orientation, dtype=torch.float32),
         "tool_turns": torch.tensor(
             tool_turns(sample.tool.pose.orientation, Symmetry.parse(sample.tool.symmetry)),
             dtype=torch.float32,
@@ -198,6 +207,7 @@ def encode(
         target["part_boxes"] = zoom_boxes(target["part_boxes"], s_parts, size)
         target["attach_uv"] = zoom_points(target["attach_uv"], s_parts, size)
         target["equiv_uv"] = zoom_points(target["equiv_uv"], s_parts, size)
+        target["obj_uv"] = zoom_points(target["obj_uv"], s_parts, size)
     meta = {
         "job_seed": sample.job_seed,
         "scene_index": sample.scene_index,
@@ -222,6 +232,38 @@ def pad_equivalents(
             uv[k, m, : len(p_uv)] = torch.from_numpy(p_uv.astype(np.float32))
             q[k, m, : len(p_q)] = torch.from_numpy(p_q.astype(np.float32))
             valid[k, m, : len(p_q)] = True
+    return uv, q, valid
+
+
+def object_equivalents(
+    equiv_uv: torch.Tensor,
+    equiv_q: torch.Tensor,
+    equiv_valid: torch.Tensor,
+    order: Sequence[tuple[int, int]],
+    parts: int,
+    tool_orientation: Sequence[float],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each part's equivalent labels on its own: (n, E, 2) attach points, (n, E, 4) orientations
+    R_k' = q'^T R_tool, (n, E) mask (all False for a part in no pair with geometry).
+
+    A part's labels are the same in every pair it is in (its attach point is its own frame's
+    origin, its pair rotation R_tool R_k^T), so they are read from the first pair that has it.
+    """
+    e = equiv_q.shape[2]
+    uv = torch.zeros((parts, e, 2))
+    q = torch.zeros((parts, e, 4))
+    q[..., 3] = 1.0
+    valid = torch.zeros((parts, e), dtype=torch.bool)
+    tool = Rotation.from_quat(np.asarray(tool_orientation, dtype=np.float64))
+    for k, pair in enumerate(order):
+        for m, part in enumerate(pair):
+            if bool(valid[part].any()) or not bool(equiv_valid[k, m].any()):
+                continue
+            v = equiv_valid[k, m]
+            pair_q = Rotation.from_quat(equiv_q[k, m][v].double().numpy())
+            q[part, : int(v.sum())] = torch.from_numpy((pair_q.inv() * tool).as_quat()).float()
+            uv[part] = equiv_uv[k, m]
+            valid[part] = v
     return uv, q, valid
 
 

@@ -9,6 +9,13 @@ A symmetric part or tool has several labels that build the same tool (`tcmodel.s
 targets list them, padded, and both geometry losses are taken to the nearest of them: for each
 tool turn, each part's nearest equivalent (attach point and rotation together), then the tool
 turn with the least sum over the two parts. Without a symmetry there is one, the label.
+
+With the geometry branch (model/geometry.py) the geometry losses are per object instead, on every
+part that is in a pair with fitness > 0 (its labels are the same in all of them) and on the tool:
+- attach: L1 in units of the crop side to the nearest equivalent, jointly with the rotation;
+- quaternion: the chordal distance ||R - R'||_F of each part's rotation to that equivalent's,
+  plus the tool's to the nearest of its turns. A symmetry then costs one minimum per object, not
+  one over the product of both parts' and the tool's equivalents.
 """
 
 from __future__ import annotations
@@ -16,8 +23,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from .geometry import ObjectGeometry
 from .output import TCOutput
 from .pairs import segment_log_softmax
+from .rotations import quaternion_to_matrix
 
 
 def quaternion_l1(pred: Tensor, target: Tensor) -> Tensor:
@@ -88,6 +97,43 @@ def geometry_losses(
     return attach_loss, quaternion_l1(q, target_q).mean()
 
 
+def object_losses(
+    objects: ObjectGeometry,
+    obj_uv: Tensor,
+    obj_q: Tensor,
+    obj_valid: Tensor,
+    tool_q: Tensor,
+    turns: Tensor,
+    turns_valid: Tensor,
+    attach_weight: float = 1.0,
+) -> tuple[Tensor, Tensor]:
+    """(attach, rotation) losses of the geometry branch's objects to their nearest equivalents.
+
+    obj_uv, obj_q, obj_valid: (N, E, ...) every part's equivalent attach points and orientations
+    (a part with no valid one has no label and is left out); tool_q (B, 4) and its (B, G, 4)
+    camera-frame turns T (equivalents T R_tool)."""
+    has = obj_valid.any(-1)
+    r = objects.part_rotations[has]
+    with torch.no_grad():
+        labels = quaternion_to_matrix(obj_q[has])  # (n, E, 3, 3)
+        chordal = (r[:, None] - labels).flatten(-2).norm(dim=-1)
+        attach = (objects.part_uv[has][:, None] - obj_uv[has]).abs().mean(-1) / objects.part_side
+        cost = (chordal + attach_weight * attach).masked_fill(~obj_valid[has], torch.inf)
+        e = cost.argmin(-1)
+        rows = torch.arange(len(e), device=e.device)
+        tool_labels = quaternion_to_matrix(turns) @ quaternion_to_matrix(tool_q)[:, None]
+        tool_chordal = (objects.tool_rotations[:, None] - tool_labels).flatten(-2).norm(dim=-1)
+        g = tool_chordal.masked_fill(~turns_valid, torch.inf).argmin(-1)
+    tool_target = tool_labels[torch.arange(len(g), device=g.device), g]
+    tool_loss = (objects.tool_rotations - tool_target).flatten(-2).norm(dim=-1).mean()
+    if len(e) == 0:  # no part with a label: keep the part outputs in the graph for DDP
+        zero = (objects.part_uv.sum() + objects.part_rotations.sum()) * 0.0
+        return zero, tool_loss + zero
+    attach_loss = (objects.part_uv[has] - obj_uv[has][rows, e]).abs().mean() / objects.part_side
+    part_loss = (r - labels[rows, e]).flatten(-2).norm(dim=-1).mean()
+    return attach_loss, part_loss + tool_loss
+
+
 def fitness_loss(log_scores: Tensor, target_rows: Tensor) -> Tensor:
     """Mean over samples of -log softmax(target pair), the softmax taken within each sample."""
     return -log_scores[target_rows].mean()
@@ -113,7 +159,23 @@ class Criterion(nn.Module):
         losses = {"fitness": fitness_loss(log_scores, target_rows)}
 
         geometry = torch.cat([t["geometry"] for t in targets])
-        if bool(geometry.any()):
+        if out.objects is not None:
+            turns_valid = pad_cat(
+                [torch.ones_like(t["tool_turns"][None, :, 0], dtype=torch.bool) for t in targets],
+                1,
+                False,
+            )
+            losses["attach"], losses["quaternion"] = object_losses(
+                out.objects,
+                pad_cat([t["obj_uv"] for t in targets], 1, 0.0),
+                pad_cat([t["obj_q"] for t in targets], 1, 0.0),
+                pad_cat([t["obj_valid"] for t in targets], 1, False),
+                torch.stack([t["tool_q"] for t in targets]),
+                pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0),
+                turns_valid,
+                self.weights["attach"] / self.weights["quaternion"],
+            )
+        elif bool(geometry.any()):
             turns = pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0)[out.owner][geometry]
             turns_valid = pad_cat(
                 [torch.ones_like(t["tool_turns"][None, :, 0], dtype=torch.bool) for t in targets],

@@ -4,9 +4,12 @@ read, kept apart from the model so that none of them imports the model to know i
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from torch import Tensor
+
+if TYPE_CHECKING:
+    from .geometry import ObjectGeometry
 
 
 @dataclass
@@ -24,6 +27,7 @@ class TCOutput:
     attach_uv: Tensor  # (P, 2, 2) pixels (u, v) of the attach point of part i and part j
     attach_scale: Tensor  # (P, 2, 2) RoI width, height of each part: the unit of the regression
     quaternions: Tensor  # (P, 2, 4) unit (x, y, z, w), camera frame
+    objects: ObjectGeometry | None = None  # the geometry branch's per-object outputs, if any
     losses: dict[str, Tensor] = field(default_factory=dict)
 
     def sample(self, s: int) -> dict[str, Any]:

@@ -18,6 +18,9 @@ PAIR_KEYS = (
     "equiv_valid",
 )
 
+# per-part target entries, rows in the order of part_boxes
+PART_KEYS = ("obj_uv", "obj_q", "obj_valid")
+
 
 def jitter_boxes(boxes: Tensor, sigma: float, size: tuple[int, int]) -> Tensor:
     """Ground-truth boxes moved and resized by a few percent, so training sees detector-like
@@ -59,6 +62,10 @@ def with_false_parts(target: dict[str, Tensor], extra: Tensor) -> dict[str, Tens
         grown = v.new_zeros((len(new), *v.shape[1:]))
         grown[rows] = v
         out[key] = grown
+    for key in PART_KEYS:
+        if key in target:
+            v = target[key]
+            out[key] = torch.cat([v, v.new_zeros((f, *v.shape[1:]))])
     out["target"] = rows[target["target"]]
     return out
 

@@ -9,6 +9,7 @@ from torch import Tensor, nn
 from ..config import ModelConfig
 from .boxes import build_box_head
 from .detector import Detector
+from .geometry import GeometryBranch, assemble
 from .ggnn import build_relation
 from .heads import Heads
 from .losses import Criterion
@@ -19,6 +20,10 @@ from .rpn import build_rpn, image_list
 from .targets import false_parts, jitter_boxes, with_false_parts
 from .trunk import Trunk
 
+# the geometry branch's losses (crop-side units, chordal distance) weighted to the order of the
+# fitness loss
+GEOMETRY_WEIGHTS = {"attach": 4.0, "quaternion": 1.0}
+
 
 class TCGRCNN(nn.Module):
     """Tool depth + parts depth -> boxes, ranked pairs, attach points and rotations.
@@ -26,7 +31,9 @@ class TCGRCNN(nn.Module):
     The stages are the paper's Fig. 3, each a module: `trunk`, `rpn`, `box_head` (Faster
     R-CNN's box stage), `detector`, `rois`, `pair_features`, `relation` (GGNN, or none for
     TC-RCNN) and `heads`; `criterion` computes the pair branch's losses. The four variants differ
-    only in `rois` (square or original) and `relation`.
+    only in `rois` (square or original) and `relation`. With `cfg.geometry == "crop"` the
+    `geometry` branch (a CNN on each object's depth crop) gives the rotations and attach points,
+    else the heads do.
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -39,8 +46,9 @@ class TCGRCNN(nn.Module):
         self.rois = RoIs(cfg, self.trunk.stride)
         self.pair_features = PairFeatures(cfg, self.trunk.out_channels)
         self.relation = build_relation(cfg, self.pair_features.out_features)
-        self.heads = Heads(self.relation.out_features)
-        self.criterion = Criterion()
+        self.heads = Heads(self.relation.out_features, geometry=cfg.geometry == "heads")
+        self.geometry = GeometryBranch(cfg) if cfg.geometry == "crop" else None
+        self.criterion = Criterion(**GEOMETRY_WEIGHTS) if self.geometry else Criterion()
 
     @torch.no_grad()
     def add_false_detections(
@@ -74,11 +82,15 @@ class TCGRCNN(nn.Module):
             raise ValueError("give targets (training) or boxes (--gt-boxes), not both")
         features = self.trunk(torch.cat([tool, parts]))
         if boxes is not None:
-            return self.pair_branch(features, list(boxes[0]), list(boxes[1]), None, None)
+            return self.pair_branch(
+                tool, parts, features, list(boxes[0]), list(boxes[1]), None, None
+            )
         tool_boxes, tool_scores, part_boxes, part_scores, targets, losses = self.detect(
             tool, parts, features, targets
         )
-        result = self.pair_branch(features, tool_boxes, part_boxes, tool_scores, part_scores)
+        result = self.pair_branch(
+            tool, parts, features, tool_boxes, part_boxes, tool_scores, part_scores
+        )
         if targets is not None:
             result.losses = {**losses, **self.criterion(result, targets)}
         return result
@@ -133,6 +145,8 @@ class TCGRCNN(nn.Module):
 
     def pair_branch(
         self,
+        tool: Tensor,
+        parts: Tensor,
         features: Tensor,
         tool_boxes: list[Tensor],
         part_boxes: list[Tensor],
@@ -140,7 +154,7 @@ class TCGRCNN(nn.Module):
         part_scores: list[Tensor] | None,
     ) -> TCOutput:
         """RoIs, pair features, relation and heads on the given boxes (features: the trunk's, the
-        B tool images then the B parts images)."""
+        B tool images then the B parts images), and the geometry branch on the images."""
         b = len(tool_boxes)
         device = features.device
         tool_pooled, _ = self.rois(features[:b], tool_boxes, "tool")
@@ -149,6 +163,24 @@ class TCGRCNN(nn.Module):
         pairs, owner = enumerate_pairs(counts, device=device)
         phi = self.pair_features(part_pooled, tool_pooled, counts, pairs, owner)
         out = self.heads(self.relation(phi, owner))
+        if self.geometry is not None:
+            objects = self.geometry(tool, parts, tool_boxes, part_boxes)
+            attach_uv, scale, quaternions = assemble(objects, pairs, owner, counts)
+            return TCOutput(
+                tool_boxes=tool_boxes,
+                part_boxes=part_boxes,
+                tool_scores=tool_scores,
+                part_scores=part_scores,
+                pairs=pairs,
+                owner=owner,
+                logits=out.logits,
+                scores=segment_log_softmax(out.logits, owner).exp(),
+                attach_uv=attach_uv,
+                attach_scale=scale,
+                quaternions=quaternions,
+                objects=objects,
+            )
+        assert out.attach is not None and out.quaternions is not None
 
         # attach points are regressed in units of each part's RoI, about its box centre
         first = torch.tensor([0, *counts], device=device).cumsum(0)[:-1]

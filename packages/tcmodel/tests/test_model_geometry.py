@@ -1,0 +1,149 @@
+"""The geometry branch (tcmodel.model.geometry) on tcgen's own samples: per-object labels
+assemble into the pair labels, a turned crop turns its content as `rot_z` says, and the branch
+learns the rotations of a few samples' parts."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+from tcgen import GeneratorConfig
+from tcgen.generate import generate_sample
+from tcmodel.config import model_config
+from tcmodel.data import collate, encode
+from tcmodel.model.geometry import CROP, GeometryBranch, ObjectGeometry, assemble, crops
+from tcmodel.model.losses import object_losses, pad_cat
+from tcmodel.model.pairs import enumerate_pairs
+from tcmodel.model.rotations import (
+    matrix_to_quaternion,
+    quaternion_to_matrix,
+    rot_z,
+    rotation_from_6d,
+)
+
+CONFIG = GeneratorConfig(resolution=(160, 120))
+OBJ_PAD = {"obj_uv": 0.0, "obj_q": 0.0, "obj_valid": False}
+
+
+@pytest.fixture(scope="module")
+def samples():
+    return [generate_sample(CONFIG, 13, i) for i in range(4)]
+
+
+def matrices(quaternions) -> torch.Tensor:
+    return torch.tensor(
+        Rotation.from_quat(np.asarray(quaternions)).as_matrix(), dtype=torch.float32
+    )
+
+
+def test_label_perfect_objects_assemble_into_the_pair_labels(samples):
+    """Each part's pose and the tool's pose, put through `assemble`, give every labelled pair's
+    attach points and quaternions R_tool R_k^T; and `encode`'s per-object labels are the poses."""
+    checked = 0
+    for s in samples:
+        n = len(s.parts)
+        objects = ObjectGeometry(
+            part_rotations=matrices([p.pose.orientation for p in s.parts]),
+            part_uv=torch.tensor(
+                s.camera.project(np.array([p.pose.position for p in s.parts])), dtype=torch.float32
+            ),
+            part_side=1.0,
+            tool_rotations=matrices([s.tool.pose.orientation]),
+        )
+        pairs, owner = enumerate_pairs([n], device=torch.device("cpu"))
+        uv, _, q = assemble(objects, pairs, owner, [n])
+        labels = {tuple(p.parts): p for p in s.pairs}
+        for k, (i, j) in enumerate(pairs.tolist()):
+            label = labels.get((i, j)) or labels[(j, i)]
+            if label.fitness <= 0:
+                continue
+            order = [0, 1] if label.parts[0] == i else [1, 0]
+            q_label = torch.tensor(label.quaternions, dtype=torch.float32)[order]
+            sign = torch.sign((q[k] * q_label).sum(-1, keepdim=True))
+            torch.testing.assert_close(q[k] * sign, q_label, atol=1e-4, rtol=0)
+            uv_label = torch.tensor(label.attach_uv, dtype=torch.float32)[order]
+            torch.testing.assert_close(uv[k], uv_label, atol=1e-3, rtol=0)
+            checked += 1
+        target = encode(s, (160, 120), 0.05)["target"]
+        has = target["obj_valid"].any(-1)
+        r = quaternion_to_matrix(target["obj_q"][:, 0])[has]
+        torch.testing.assert_close(r, objects.part_rotations[has], atol=1e-4, rtol=0)
+    assert checked >= len(samples)
+
+
+def test_rotation_conversions_round_trip():
+    q = torch.nn.functional.normalize(
+        torch.randn(64, 4, generator=torch.Generator().manual_seed(0))
+    )
+    r = quaternion_to_matrix(q)
+    torch.testing.assert_close(r, torch.tensor(Rotation.from_quat(q.numpy()).as_matrix()).float())
+    back = matrix_to_quaternion(r)
+    torch.testing.assert_close(back * torch.sign((back * q).sum(-1, keepdim=True)), q)
+    assert bool((back[:, 3] >= 0).all())
+    six = torch.randn(16, 6)
+    m = rotation_from_6d(six)
+    torch.testing.assert_close(m @ m.transpose(-1, -2), torch.eye(3).expand(16, 3, 3))
+    torch.testing.assert_close(torch.linalg.det(m), torch.ones(16))
+
+
+@pytest.mark.parametrize("angle", [0.0, math.pi / 2, 0.7, -2.5])
+def test_a_turned_crop_shows_the_scene_turned_back(angle):
+    """Content at image offset x from the box centre appears in a crop turned by `angle` at
+    Rot(-angle) x: the branch undoes it with rot_z(angle)."""
+    image = torch.zeros(1, 1, 192, 256)
+    image[0, 0, 108:113, 148:153] = 1.0  # a blob 30 px right of the box centre
+    box = torch.tensor([[100.0, 80.0, 141.0, 141.0]])  # centre (120.5, 110.5)
+    crop = crops(image, [box], 96.0, torch.tensor([angle]))[0, 0]
+    v, u = divmod(int(crop.argmax()), CROP)
+    seen = torch.tensor([(u + 0.5) / CROP - 0.5, (v + 0.5) / CROP - 0.5, 0.0]) * 96
+    back = rot_z(torch.tensor(angle)) @ seen
+    torch.testing.assert_close(back[:2], torch.tensor([30.0, 0.0]), atol=2.5, rtol=0)
+
+
+def geodesic_deg(r: torch.Tensor, labels: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(N,) least angle from each predicted rotation to any of its valid equivalents."""
+    cos = ((r[:, None].transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    angle = torch.rad2deg(torch.arccos(cos.clamp(-1, 1)))
+    return angle.masked_fill(~valid, 180.0).min(-1).values
+
+
+def test_the_branch_overfits_the_parts_of_a_few_samples(samples):
+    """Trained alone on four samples' ground-truth boxes (in-plane turns on), the branch gets
+    their parts' rotations (symmetry-forgiving) to a small error at evaluation within a minute."""
+    torch.manual_seed(0)
+    cfg = model_config("tc-grcnn-sr", "tiny")
+    branch = GeometryBranch(cfg)
+    items = [encode(s, cfg.input_size, cfg.depth_scale) for s in samples]
+    batch = collate(items)
+    t = batch.targets
+    tool_boxes = [x["tool_box"] for x in t]
+    part_boxes = [x["part_boxes"] for x in t]
+    obj = {k: pad_cat([x[k] for x in t], 1, v) for k, v in OBJ_PAD.items()}
+    tool_q = torch.stack([x["tool_q"] for x in t])
+    turns = pad_cat([x["tool_turns"][None] for x in t], 1, 0.0)
+    turns_valid = pad_cat(
+        [torch.ones(1, len(x["tool_turns"]), dtype=torch.bool) for x in t], 1, False
+    )
+    opt = torch.optim.AdamW(branch.parameters(), lr=2e-3)
+    start = time.monotonic()
+    for _ in range(300):
+        out = branch(batch.tool, batch.parts, tool_boxes, part_boxes)
+        attach, rotation = object_losses(
+            out, obj["obj_uv"], obj["obj_q"], obj["obj_valid"], tool_q, turns, turns_valid, 4.0
+        )
+        opt.zero_grad()
+        (4 * attach + rotation).backward()
+        opt.step()
+    assert time.monotonic() - start < 120
+    branch.eval()
+    with torch.no_grad():
+        out = branch(batch.tool, batch.parts, tool_boxes, part_boxes)
+    has = obj["obj_valid"].any(-1)
+    errors = geodesic_deg(
+        out.part_rotations[has], quaternion_to_matrix(obj["obj_q"][has]), obj["obj_valid"][has]
+    )
+    assert float(errors.median()) < 15.0, errors
