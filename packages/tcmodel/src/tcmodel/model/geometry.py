@@ -44,6 +44,8 @@ class ObjectGeometry:
     part_uv: Tensor  # (N, 2) attach point pixel (u, v), pixel centres at integers
     part_side: float  # crop side in input pixels: the unit of the attach regression
     tool_rotations: Tensor  # (B, 3, 3) R_tool
+    part_hypotheses: Hypotheses | None = None  # every answer, for the losses
+    tool_hypotheses: Hypotheses | None = None
 
 
 def crops(images: Tensor, boxes: list[Tensor], side: float, angles: Tensor | None) -> Tensor:
@@ -72,9 +74,36 @@ def crops(images: Tensor, boxes: list[Tensor], side: float, angles: Tensor | Non
         1,
     )
     grid = F.affine_grid(theta, [len(b), 1, CROP, CROP], align_corners=False)
-    return F.grid_sample(
+    x = F.grid_sample(
         images[owner], grid, mode="bilinear", padding_mode="zeros", align_corners=False
     )
+    return level(x)
+
+
+TABLE_BAND = 0.1  # input units (5 mm at depth_scale 0.05): a pixel this near the plane is table
+
+
+@torch.no_grad()
+def level(x: Tensor) -> Tensor:
+    """(N, 1, S, S) crops less the table's plane under each: the input is height above the
+    image's median depth, which under a tilted camera is a ramp across the table steeper than
+    a part is tall, so each crop's own table is fitted (least squares on its border, then again
+    on every pixel within TABLE_BAND of that plane) and taken off."""
+    n, _, s, _ = x.shape
+    t = torch.linspace(-1, 1, s, device=x.device, dtype=x.dtype)
+    v, u = torch.meshgrid(t, t, indexing="ij")
+    a = torch.stack([u.flatten(), v.flatten(), torch.ones_like(u).flatten()], -1)  # (S*S, 3)
+    z = x.flatten(1)  # (N, S*S)
+    border = torch.zeros(s, s, dtype=torch.bool, device=x.device)
+    border[:3], border[-3:], border[:, :3], border[:, -3:] = True, True, True, True
+    w = border.flatten().to(x.dtype).expand(n, -1)
+    for _ in range(2):
+        lhs = torch.einsum("nk,ki,kj->nij", w, a, a) + 1e-4 * torch.eye(3, device=x.device)
+        rhs = torch.einsum("nk,ki,nk->ni", w, a, z)
+        plane = torch.linalg.solve(lhs, rhs[..., None])[..., 0]  # (N, 3)
+        residual = z - plane @ a.T
+        w = (residual.abs() < TABLE_BAND).to(x.dtype)
+    return residual.view(n, 1, s, s)
 
 
 class CropNet(nn.Module):
@@ -106,30 +135,88 @@ class CropNet(nn.Module):
         return self.mlp(self.features(x))
 
 
-IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+HYPOTHESES = 4  # per object: a part's heading, end and roll are ambiguous at a glance
+
+
+def initial_6d(k: int) -> list[float]:
+    """Hypothesis k starts at a turn of k quarter turns about the camera's z axis, so the
+    hypotheses start apart and each can take a mode of the labels."""
+    a = k * math.pi / 2
+    return [math.cos(a), math.sin(a), 0.0, -math.sin(a), math.cos(a), 0.0]
+
+
+@dataclass
+class Hypotheses:
+    """(N, K, 3, 3) rotations, (N, K, 2) attach pixels (parts only) and (N, K) logits of which
+    hypothesis is right; the model's answer is the top-logit one."""
+
+    rotations: Tensor
+    uv: Tensor | None
+    logits: Tensor
+
+    def best(self) -> Tensor:
+        return self.logits.argmax(-1)
 
 
 class GeometryBranch(nn.Module):
-    """Depth crops of the parts and the tool -> `ObjectGeometry`; `assemble` makes pair outputs."""
+    """Depth crops of the parts and the tool -> `ObjectGeometry`; `assemble` makes pair outputs.
+
+    Each object gets `HYPOTHESES` answers and a score for each (multiple-hypothesis prediction,
+    trained winner-takes-all: the losses train the hypothesis nearest the label and teach the
+    scores to pick it). One regressed answer averages the modes of an ambiguous part (a rod
+    that may point either way) into a rotation that is neither."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.part_side = cfg.geometry_part * cfg.scale
         self.tool_side = cfg.geometry_tool * cfg.scale
-        self.part_net = CropNet(8, cfg.norm)  # 6D rotation, attach offset (2)
-        self.tool_net = CropNet(6, cfg.norm)
-        for net in (self.part_net, self.tool_net):  # start at the identity and the centre
-            last = net.mlp[-1]
-            nn.init.zeros_(last.weight)
+        k = HYPOTHESES
+        self.part_net = CropNet(k * 8 + k, cfg.norm)  # per hypothesis 6D rotation, offset (2)
+        self.tool_net = CropNet(k * 6 + k, cfg.norm)
+        for net, width in ((self.part_net, 8), (self.tool_net, 6)):
+            last = net.mlp[-1]  # start at the centre, the hypotheses at four headings
             with torch.no_grad():
+                last.weight.mul_(0.01)
                 last.bias.zero_()
-                last.bias[:6] = torch.tensor(IDENTITY_6D)
+                bias = last.bias[: k * width].view(k, width)
+                for h in range(k):
+                    bias[h, :6] = torch.tensor(initial_6d(h))
 
     def turns(self, n: int, like: Tensor) -> Tensor | None:
         """Random in-plane angles for n crops while training, none at evaluation."""
         if not self.training:
             return None
         return torch.rand(n, device=like.device, dtype=like.dtype) * (2 * math.pi)
+
+    def read(
+        self, net: CropNet, images: Tensor, boxes: list[Tensor], side: float, attach: bool
+    ) -> Hypotheses:
+        """One kind of object's crops through its net; while training each crop is turned and
+        the answers turned back (the net saw the scene turned by -angle about the camera's z)."""
+        b = torch.cat(boxes)
+        a = self.turns(len(b), b)
+        width = 8 if attach else 6
+        out = net(crops(images, boxes, side, a))
+        k = HYPOTHESES
+        hyp, logits = out[:, : k * width].view(-1, k, width), out[:, k * width :]
+        r = rotation_from_6d(hyp[..., :6])
+        offset = hyp[..., 6:] if attach else None
+        if a is not None:
+            r = rot_z(a)[:, None] @ r
+            if offset is not None:
+                cos, sin = a.cos()[:, None], a.sin()[:, None]
+                offset = torch.stack(
+                    [
+                        cos * offset[..., 0] - sin * offset[..., 1],
+                        sin * offset[..., 0] + cos * offset[..., 1],
+                    ],
+                    -1,
+                )
+        uv = None
+        if offset is not None:
+            centre = (b[:, :2] + b[:, 2:]) / 2
+            uv = centre[:, None] + offset * side - 0.5
+        return Hypotheses(r, uv, logits)
 
     def forward(
         self,
@@ -138,22 +225,19 @@ class GeometryBranch(nn.Module):
         tool_boxes: list[Tensor],
         part_boxes: list[Tensor],
     ) -> ObjectGeometry:
-        parts_b = torch.cat(part_boxes)
-        a = self.turns(len(parts_b), parts_b)
-        out = self.part_net(crops(part_images, part_boxes, self.part_side, a))
-        r, offset = rotation_from_6d(out[:, :6]), out[:, 6:]
-        t = self.turns(len(tool_boxes), parts_b)
-        r_tool = rotation_from_6d(self.tool_net(crops(tool_images, tool_boxes, self.tool_side, t)))
-        if a is not None and t is not None:  # the net saw the scene turned by -angle: undo it
-            r = rot_z(a) @ r
-            cos, sin = a.cos(), a.sin()
-            offset = torch.stack(
-                [cos * offset[:, 0] - sin * offset[:, 1], sin * offset[:, 0] + cos * offset[:, 1]],
-                -1,
-            )
-            r_tool = rot_z(t) @ r_tool
-        centre = (parts_b[:, :2] + parts_b[:, 2:]) / 2
-        return ObjectGeometry(r, centre + offset * self.part_side - 0.5, self.part_side, r_tool)
+        parts = self.read(self.part_net, part_images, part_boxes, self.part_side, True)
+        tool = self.read(self.tool_net, tool_images, tool_boxes, self.tool_side, False)
+        assert parts.uv is not None
+        rows = torch.arange(len(parts.logits), device=parts.logits.device)
+        best = parts.best()
+        return ObjectGeometry(
+            parts.rotations[rows, best],
+            parts.uv[rows, best],
+            self.part_side,
+            tool.rotations[torch.arange(len(tool.logits), device=best.device), tool.best()],
+            parts,
+            tool,
+        )
 
 
 def assemble(

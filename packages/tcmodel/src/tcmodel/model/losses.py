@@ -14,13 +14,16 @@ With the geometry branch (model/geometry.py) the geometry losses are per object 
 part that is in a pair with fitness > 0 (its labels are the same in all of them) and on the tool:
 - attach: L1 in units of the crop side to the nearest equivalent, jointly with the rotation;
 - quaternion: the chordal distance ||R - R'||_F of each part's rotation to that equivalent's,
-  plus the tool's to the nearest of its turns. A symmetry then costs one minimum per object, not
-  one over the product of both parts' and the tool's equivalents.
+  plus the tool's to the nearest of its turns, plus the cross-entropy of the scores that pick
+  the object's hypothesis (winner-takes-all over the branch's several answers).
+A symmetry then costs one minimum per object, not one over the product of both parts' and the
+tool's equivalents.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .geometry import ObjectGeometry
@@ -97,6 +100,14 @@ def geometry_losses(
     return attach_loss, quaternion_l1(q, target_q).mean()
 
 
+def nearest_hypothesis(cost: Tensor) -> tuple[Tensor, Tensor]:
+    """(n, K, E) costs (inf where not a label) -> for each object the (hypothesis, label) pair
+    of least cost."""
+    per_k, e = cost.min(-1)
+    k = per_k.argmin(-1)
+    return k, e[torch.arange(len(k), device=k.device), k]
+
+
 def object_losses(
     objects: ObjectGeometry,
     obj_uv: Tensor,
@@ -107,31 +118,38 @@ def object_losses(
     turns_valid: Tensor,
     attach_weight: float = 1.0,
 ) -> tuple[Tensor, Tensor]:
-    """(attach, rotation) losses of the geometry branch's objects to their nearest equivalents.
+    """(attach, rotation) losses of the geometry branch's objects, winner-takes-all: for each
+    object the hypothesis and equivalent label nearest each other are trained, and the
+    hypotheses' scores learn (cross-entropy) to pick that hypothesis.
 
     obj_uv, obj_q, obj_valid: (N, E, ...) every part's equivalent attach points and orientations
     (a part with no valid one has no label and is left out); tool_q (B, 4) and its (B, G, 4)
     camera-frame turns T (equivalents T R_tool)."""
+    parts, tool = objects.part_hypotheses, objects.tool_hypotheses
+    if parts is None or tool is None or parts.uv is None:
+        raise ValueError("object_losses needs the geometry branch's hypotheses")
+    side = objects.part_side
     has = obj_valid.any(-1)
-    r = objects.part_rotations[has]
+    r, uv, logits = parts.rotations[has], parts.uv[has], parts.logits[has]  # (n, K, ...)
     with torch.no_grad():
         labels = quaternion_to_matrix(obj_q[has])  # (n, E, 3, 3)
-        chordal = (r[:, None] - labels).flatten(-2).norm(dim=-1)
-        attach = (objects.part_uv[has][:, None] - obj_uv[has]).abs().mean(-1) / objects.part_side
-        cost = (chordal + attach_weight * attach).masked_fill(~obj_valid[has], torch.inf)
-        e = cost.argmin(-1)
-        rows = torch.arange(len(e), device=e.device)
+        chordal = (r[:, :, None] - labels[:, None]).flatten(-2).norm(dim=-1)  # (n, K, E)
+        attach = (uv[:, :, None] - obj_uv[has][:, None]).abs().mean(-1) / side
+        cost = (chordal + attach_weight * attach).masked_fill(~obj_valid[has][:, None], torch.inf)
+        k, e = nearest_hypothesis(cost)
         tool_labels = quaternion_to_matrix(turns) @ quaternion_to_matrix(tool_q)[:, None]
-        tool_chordal = (objects.tool_rotations[:, None] - tool_labels).flatten(-2).norm(dim=-1)
-        g = tool_chordal.masked_fill(~turns_valid, torch.inf).argmin(-1)
-    tool_target = tool_labels[torch.arange(len(g), device=g.device), g]
-    tool_loss = (objects.tool_rotations - tool_target).flatten(-2).norm(dim=-1).mean()
-    if len(e) == 0:  # no part with a label: keep the part outputs in the graph for DDP
-        zero = (objects.part_uv.sum() + objects.part_rotations.sum()) * 0.0
+        tool_cost = (tool.rotations[:, :, None] - tool_labels[:, None]).flatten(-2).norm(dim=-1)
+        tk, tg = nearest_hypothesis(tool_cost.masked_fill(~turns_valid[:, None], torch.inf))
+    tb = torch.arange(len(tk), device=tk.device)
+    tool_loss = (tool.rotations[tb, tk] - tool_labels[tb, tg]).flatten(-2).norm(dim=-1).mean()
+    tool_loss = tool_loss + F.cross_entropy(tool.logits, tk)
+    if len(k) == 0:  # no part with a label: keep the part outputs in the graph for DDP
+        zero = (parts.uv.sum() + parts.rotations.sum() + parts.logits.sum()) * 0.0
         return zero, tool_loss + zero
-    attach_loss = (objects.part_uv[has] - obj_uv[has][rows, e]).abs().mean() / objects.part_side
-    part_loss = (r - labels[rows, e]).flatten(-2).norm(dim=-1).mean()
-    return attach_loss, part_loss + tool_loss
+    rows = torch.arange(len(k), device=k.device)
+    attach_loss = (uv[rows, k] - obj_uv[has][rows, e]).abs().mean() / side
+    part_loss = (r[rows, k] - labels[rows, e]).flatten(-2).norm(dim=-1).mean()
+    return attach_loss, part_loss + F.cross_entropy(logits, k) + tool_loss
 
 
 def fitness_loss(log_scores: Tensor, target_rows: Tensor) -> Tensor:

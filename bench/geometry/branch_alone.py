@@ -1,0 +1,157 @@
+"""Train the geometry branch alone on ground-truth boxes (no trunk, no detector) and report each
+part's rotation error (symmetry-forgiving) and attach-point error on held-out samples: the
+quick stage before training the whole model.
+
+    .venv/bin/python bench/geometry/branch_alone.py --train /work/runs/geo/train \
+        --test /work/runs/geo/test --minutes 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+
+import numpy as np
+import torch
+from tcmodel.config import model_config
+from tcmodel.data import ShardDataset, collate
+from tcmodel.model.geometry import GeometryBranch
+from tcmodel.model.losses import object_losses, pad_cat
+from tcmodel.model.rotations import quaternion_to_matrix
+from tcmodel.model.targets import jitter_boxes
+from tcmodel.model.tcgrcnn import GEOMETRY_WEIGHTS
+
+OBJ_PAD = {"obj_uv": 0.0, "obj_q": 0.0, "obj_valid": False}
+
+
+def inputs(batch):
+    t = batch.targets
+    obj = {k: pad_cat([x[k] for x in t], 1, v) for k, v in OBJ_PAD.items()}
+    return dict(
+        tool_q=torch.stack([x["tool_q"] for x in t]),
+        centre=torch.cat([(x["part_boxes"][:, :2] + x["part_boxes"][:, 2:]) / 2 - 0.5 for x in t]),
+        turns=pad_cat([x["tool_turns"][None] for x in t], 1, 0.0),
+        turns_valid=pad_cat(
+            [torch.ones(1, len(x["tool_turns"]), dtype=torch.bool) for x in t], 1, False
+        ),
+        **obj,
+    )
+
+
+def errors(out, x):
+    """Per labelled part: (least rotation error in degrees, attach error in px at its
+    equivalent nearest in rotation+attach)."""
+    has = x["obj_valid"].any(-1)
+    r = out.part_rotations[has]
+    labels = quaternion_to_matrix(x["obj_q"][has])
+    cos = ((r[:, None].transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~x["obj_valid"][has], 999)
+    best = deg.argmin(-1)
+    rows = torch.arange(len(best))
+    px = (out.part_uv[has] - x["obj_uv"][has][rows, best]).norm(dim=-1)
+    centre = (x["obj_uv"][has] - x["centre"][has][:, None]).norm(dim=-1)
+    centre = centre.masked_fill(~x["obj_valid"][has], 1e9).min(-1).values
+    # in-image heading of the part's x axis (the tool's axis: a handle's length), modulo 180
+    xp, xl = r[:, :2, 0], labels[rows, best][:, :2, 0]
+    heading = torch.rad2deg(
+        torch.atan2(xp[:, 1], xp[:, 0]) - torch.atan2(xl[:, 1], xl[:, 0])
+    ).remainder(180)
+    heading = torch.minimum(heading, 180 - heading)
+    return deg[rows, best], px, centre, heading
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--train", required=True)
+    p.add_argument("--test", required=True)
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--test-samples", type=int, default=200)
+    p.add_argument("--out", default=None, help="save the branch's state dict here")
+    p.add_argument("--no-turns", action="store_true", help="no in-plane turns of the crops")
+    a = p.parse_args()
+    torch.manual_seed(0)
+    cfg = model_config("tc-grcnn-sr", "small")
+    branch = GeometryBranch(cfg)
+    if a.no_turns:
+        branch.turns = lambda n, like: None
+    opt = torch.optim.AdamW(branch.parameters(), lr=a.lr)
+    data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=0)
+    stream = iter(torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate))
+    start, step = time.monotonic(), 0
+    while time.monotonic() - start < a.minutes * 60:
+        batch = next(stream)
+        x = inputs(batch)
+        size = cfg.input_size
+        tool_boxes = [jitter_boxes(t["tool_box"], cfg.box_jitter, size) for t in batch.targets]
+        part_boxes = [jitter_boxes(t["part_boxes"], cfg.box_jitter, size) for t in batch.targets]
+        out = branch(batch.tool, batch.parts, tool_boxes, part_boxes)
+        w = GEOMETRY_WEIGHTS
+        attach, rot = object_losses(
+            out,
+            x["obj_uv"],
+            x["obj_q"],
+            x["obj_valid"],
+            x["tool_q"],
+            x["turns"],
+            x["turns_valid"],
+            w["attach"] / w["quaternion"],
+        )
+        loss = w["attach"] * attach + w["quaternion"] * rot
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 50 == 0:
+            print(
+                f"step {step} t {time.monotonic() - start:.0f}s attach {float(attach):.3f} "
+                f"rot {float(rot):.3f}",
+                flush=True,
+            )
+    branch.eval()
+    test = ShardDataset(a.test, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
+    degs, pxs, centres, headings = [], [], [], []
+    with torch.no_grad():
+        for batch in itertools.islice(
+            torch.utils.data.DataLoader(test, batch_size=8, collate_fn=collate),
+            a.test_samples // 8,
+        ):
+            x = inputs(batch)
+            out = branch(
+                batch.tool,
+                batch.parts,
+                [t["tool_box"] for t in batch.targets],
+                [t["part_boxes"] for t in batch.targets],
+            )
+            d, px, c, h = errors(out, x)
+            headings.append(h)
+            degs.append(d)
+            pxs.append(px * 320 / cfg.input_size[0])
+            centres.append(c * 320 / cfg.input_size[0])
+    d, px = torch.cat(degs).numpy(), torch.cat(pxs).numpy()
+    centre = torch.cat(centres).numpy()
+    heading = torch.cat(headings).numpy()
+    print(
+        json.dumps(
+            {
+                "steps": step,
+                "minutes": a.minutes,
+                "parts": len(d),
+                "part_rot_deg_median": float(np.median(d)),
+                "part_rot_acc_30": float((d <= 30).mean()),
+                "attach_px_320_mean": float(px.mean()),
+                "attach_px_320_median": float(np.median(px)),
+                "box_centre_px_320_mean": float(centre.mean()),
+                "heading_deg_median": float(np.median(heading)),
+            }
+        )
+    )
+    if a.out:
+        torch.save(branch.state_dict(), a.out)
+
+
+if __name__ == "__main__":
+    main()
