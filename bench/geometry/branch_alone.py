@@ -71,15 +71,16 @@ def main() -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--test-samples", type=int, default=200)
     p.add_argument("--out", default=None, help="save the branch's state dict here")
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-turns", action="store_true", help="no in-plane turns of the crops")
     a = p.parse_args()
-    torch.manual_seed(0)
+    torch.manual_seed(a.seed)
     cfg = model_config("tc-grcnn-sr", "small")
     branch = GeometryBranch(cfg)
     if a.no_turns:
         branch.turns = lambda n, like: None
     opt = torch.optim.AdamW(branch.parameters(), lr=a.lr)
-    data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=0)
+    data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
     stream = iter(torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate))
     start, step = time.monotonic(), 0
     while time.monotonic() - start < a.minutes * 60:

@@ -147,3 +147,21 @@ def test_the_branch_overfits_the_parts_of_a_few_samples(samples):
         out.part_rotations[has], quaternion_to_matrix(obj["obj_q"][has]), obj["obj_valid"][has]
     )
     assert float(errors.median()) < 15.0, errors
+
+
+def test_a_crop_is_levelled_to_its_own_table():
+    """A table tilted across the image reads as a ramp; in the crop it is flat at 0 and a block
+    on it keeps its height."""
+    v, u = torch.meshgrid(torch.arange(192.0), torch.arange(256.0), indexing="ij")
+    image = (0.02 * u - 0.015 * v)[None, None].clone()  # a ramp of several units
+    image[0, 0, 100:110, 110:140] += 0.4  # a 2 cm block
+    crop = crops(image, [torch.tensor([[100.0, 80.0, 150.0, 130.0]])], 96.0, None)[0, 0]
+    assert float(crop[:8].abs().max()) < 0.02  # the table, top rows
+    assert float(crop.max()) == pytest.approx(0.4, abs=0.03)
+
+
+def test_checkpoints_from_before_the_branch_keep_their_heads():
+    cfg = model_config("tc-grcnn-sr", "tiny")
+    assert cfg.geometry == "crop"
+    old = {k: v for k, v in cfg.to_dict().items() if k != "geometry"}
+    assert type(cfg).from_dict(old).geometry == "heads"

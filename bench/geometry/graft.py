@@ -1,0 +1,41 @@
+"""A whole-model checkpoint from a trained model and a geometry branch trained alone
+(branch_alone.py --out): the model's trunk, detector, pair features, relation and fitness head,
+and the branch in place of its attach and quaternion heads. For measuring the branch behind a
+detector and a fitness head before a whole model has been trained with it.
+
+    .venv/bin/python bench/geometry/graft.py --base datasets/checkpoints/default/model.pt \
+        --branch runs/branch.pt --out runs/grafted.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from tcmodel.checkpoint import build_model, read_checkpoint, save_checkpoint
+from tcmodel.config import ModelConfig
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--base", required=True, help="a tcmodel checkpoint (its heads are dropped)")
+    p.add_argument("--branch", required=True, help="a GeometryBranch state dict")
+    p.add_argument("--out", required=True)
+    a = p.parse_args()
+    base = read_checkpoint(a.base)
+    config = {**base["model_config"], "geometry": "crop"}
+    ModelConfig.from_dict(config)  # refuse a config the model cannot be built with
+    weights = {
+        k: v.float()
+        for k, v in base["model"].items()
+        if not k.startswith(("heads.attach.", "heads.quaternion."))
+    }
+    branch = torch.load(a.branch, map_location="cpu", weights_only=True)
+    weights.update({f"geometry.{k}": v for k, v in branch.items()})
+    save_checkpoint(a.out, {"model_config": config, "model": weights})
+    build_model(read_checkpoint(a.out))  # every weight in place, none left over
+    print(a.out)
+
+
+if __name__ == "__main__":
+    main()
