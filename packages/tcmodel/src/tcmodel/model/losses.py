@@ -9,15 +9,27 @@ A symmetric part or tool has several labels that build the same tool (`tcmodel.s
 targets list them, padded, and both geometry losses are taken to the nearest of them: for each
 tool turn, each part's nearest equivalent (attach point and rotation together), then the tool
 turn with the least sum over the two parts. Without a symmetry there is one, the label.
+
+With the geometry branch (model/geometry.py) the geometry losses are per object instead, on every
+part that is in a pair with fitness > 0 (its labels are the same in all of them) and on the tool:
+- attach: L1 in units of the crop side to the nearest equivalent, jointly with the rotation;
+- quaternion: the chordal distance ||R - R'||_F of each part's rotation to that equivalent's,
+  plus the tool's to the nearest of its turns, plus the cross-entropy of the scores that pick
+  the object's hypothesis (winner-takes-all over the branch's several answers).
+A symmetry then costs one minimum per object, not one over the product of both parts' and the
+tool's equivalents.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .geometry import ObjectGeometry
 from .output import TCOutput
 from .pairs import segment_log_softmax
+from .rotations import quaternion_to_matrix
 
 
 def quaternion_l1(pred: Tensor, target: Tensor) -> Tensor:
@@ -88,6 +100,58 @@ def geometry_losses(
     return attach_loss, quaternion_l1(q, target_q).mean()
 
 
+def nearest_hypothesis(cost: Tensor) -> tuple[Tensor, Tensor]:
+    """(n, K, E) costs (inf where not a label) -> for each object the (hypothesis, label) pair
+    of least cost."""
+    per_k, e = cost.min(-1)
+    k = per_k.argmin(-1)
+    return k, e[torch.arange(len(k), device=k.device), k]
+
+
+def object_losses(
+    objects: ObjectGeometry,
+    obj_uv: Tensor,
+    obj_q: Tensor,
+    obj_valid: Tensor,
+    tool_q: Tensor,
+    turns: Tensor,
+    turns_valid: Tensor,
+    attach_weight: float = 1.0,
+) -> tuple[Tensor, Tensor]:
+    """(attach, rotation) losses of the geometry branch's objects, winner-takes-all: for each
+    object the hypothesis and equivalent label nearest each other are trained, and the
+    hypotheses' scores learn (cross-entropy) to pick that hypothesis.
+
+    obj_uv, obj_q, obj_valid: (N, E, ...) every part's equivalent attach points and orientations
+    (a part with no valid one has no label and is left out); tool_q (B, 4) and its (B, G, 4)
+    camera-frame turns T (equivalents T R_tool)."""
+    parts, tool = objects.part_hypotheses, objects.tool_hypotheses
+    if parts is None or tool is None or parts.uv is None:
+        raise ValueError("object_losses needs the geometry branch's hypotheses")
+    side = objects.part_side
+    has = obj_valid.any(-1)
+    r, uv, logits = parts.rotations[has], parts.uv[has], parts.logits[has]  # (n, K, ...)
+    with torch.no_grad():
+        labels = quaternion_to_matrix(obj_q[has])  # (n, E, 3, 3)
+        chordal = (r[:, :, None] - labels[:, None]).flatten(-2).norm(dim=-1)  # (n, K, E)
+        attach = (uv[:, :, None] - obj_uv[has][:, None]).abs().mean(-1) / side
+        cost = (chordal + attach_weight * attach).masked_fill(~obj_valid[has][:, None], torch.inf)
+        k, e = nearest_hypothesis(cost)
+        tool_labels = quaternion_to_matrix(turns) @ quaternion_to_matrix(tool_q)[:, None]
+        tool_cost = (tool.rotations[:, :, None] - tool_labels[:, None]).flatten(-2).norm(dim=-1)
+        tk, tg = nearest_hypothesis(tool_cost.masked_fill(~turns_valid[:, None], torch.inf))
+    tb = torch.arange(len(tk), device=tk.device)
+    tool_loss = (tool.rotations[tb, tk] - tool_labels[tb, tg]).flatten(-2).norm(dim=-1).mean()
+    tool_loss = tool_loss + F.cross_entropy(tool.logits, tk)
+    if len(k) == 0:  # no part with a label: keep the part outputs in the graph for DDP
+        zero = (parts.uv.sum() + parts.rotations.sum() + parts.logits.sum()) * 0.0
+        return zero, tool_loss + zero
+    rows = torch.arange(len(k), device=k.device)
+    attach_loss = (uv[rows, k] - obj_uv[has][rows, e]).abs().mean() / side
+    part_loss = (r[rows, k] - labels[rows, e]).flatten(-2).norm(dim=-1).mean()
+    return attach_loss, part_loss + F.cross_entropy(logits, k) + tool_loss
+
+
 def fitness_loss(log_scores: Tensor, target_rows: Tensor) -> Tensor:
     """Mean over samples of -log softmax(target pair), the softmax taken within each sample."""
     return -log_scores[target_rows].mean()
@@ -113,7 +177,23 @@ class Criterion(nn.Module):
         losses = {"fitness": fitness_loss(log_scores, target_rows)}
 
         geometry = torch.cat([t["geometry"] for t in targets])
-        if bool(geometry.any()):
+        if out.objects is not None:
+            turns_valid = pad_cat(
+                [torch.ones_like(t["tool_turns"][None, :, 0], dtype=torch.bool) for t in targets],
+                1,
+                False,
+            )
+            losses["attach"], losses["quaternion"] = object_losses(
+                out.objects,
+                pad_cat([t["obj_uv"] for t in targets], 1, 0.0),
+                pad_cat([t["obj_q"] for t in targets], 1, 0.0),
+                pad_cat([t["obj_valid"] for t in targets], 1, False),
+                torch.stack([t["tool_q"] for t in targets]),
+                pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0),
+                turns_valid,
+                self.weights["attach"] / self.weights["quaternion"],
+            )
+        elif bool(geometry.any()):
             turns = pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0)[out.owner][geometry]
             turns_valid = pad_cat(
                 [torch.ones_like(t["tool_turns"][None, :, 0], dtype=torch.bool) for t in targets],
