@@ -163,31 +163,19 @@ class TCGRCNN(nn.Module):
         pairs, owner = enumerate_pairs(counts, device=device)
         phi = self.pair_features(part_pooled, tool_pooled, counts, pairs, owner)
         out = self.heads(self.relation(phi, owner))
+        objects = None
         if self.geometry is not None:
             objects = self.geometry(tool, parts, tool_boxes, part_boxes)
             attach_uv, scale, quaternions = assemble(objects, pairs, owner, counts)
-            return TCOutput(
-                tool_boxes=tool_boxes,
-                part_boxes=part_boxes,
-                tool_scores=tool_scores,
-                part_scores=part_scores,
-                pairs=pairs,
-                owner=owner,
-                logits=out.logits,
-                scores=segment_log_softmax(out.logits, owner).exp(),
-                attach_uv=attach_uv,
-                attach_scale=scale,
-                quaternions=quaternions,
-                objects=objects,
-            )
-        assert out.attach is not None and out.quaternions is not None
-
-        # attach points are regressed in units of each part's RoI, about its box centre
-        first = torch.tensor([0, *counts], device=device).cumsum(0)[:-1]
-        index = first[owner][:, None] + pairs  # (P, 2) rows of the concatenated part boxes
-        boxes = torch.cat(part_boxes)[index]
-        centre = (boxes[..., :2] + boxes[..., 2:]) / 2
-        scale = (part_rois[index][..., 2:] - part_rois[index][..., :2]).clamp(min=1.0)
+        else:
+            assert out.attach is not None and out.quaternions is not None
+            # attach points are regressed in units of each part's RoI, about its box centre
+            first = torch.tensor([0, *counts], device=device).cumsum(0)[:-1]
+            index = first[owner][:, None] + pairs  # (P, 2) rows of the concatenated part boxes
+            boxes = torch.cat(part_boxes)[index]
+            centre = (boxes[..., :2] + boxes[..., 2:]) / 2
+            scale = (part_rois[index][..., 2:] - part_rois[index][..., :2]).clamp(min=1.0)
+            attach_uv, quaternions = centre + out.attach * scale, out.quaternions
         return TCOutput(
             tool_boxes=tool_boxes,
             part_boxes=part_boxes,
@@ -197,7 +185,8 @@ class TCGRCNN(nn.Module):
             owner=owner,
             logits=out.logits,
             scores=segment_log_softmax(out.logits, owner).exp(),
-            attach_uv=centre + out.attach * scale,
+            attach_uv=attach_uv,
             attach_scale=scale,
-            quaternions=out.quaternions,
+            quaternions=quaternions,
+            objects=objects,
         )
