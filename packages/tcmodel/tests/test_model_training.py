@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import pytest
+from tcmodel.checkpoint import CheckpointError
 from tcmodel.config import model_config
 from tcmodel.data import ShardDataset
 from tcmodel.synthetic import MemoryReader, make_sample
@@ -67,3 +68,18 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
     ckpt = torch.load(tmp_path / "last.pt", weights_only=True)
     assert ckpt["step"] == 5
     assert sum(p for _, p in ckpt["data_state"].values()) == 5 * 2  # 5 steps of batch 2
+
+
+def test_resume_refuses_another_optimiser(shard_dir, tmp_path):
+    """An AdamW run resumed as SGD would load AdamW's state into SGD (a KeyError deep in torch):
+    it is refused up front, naming what differs."""
+    base = dict(shards=str(shard_dir), out=tmp_path, preset="tiny", progress=False, steps=2)
+    train(TrainArgs(optimizer="adamw", schedule="cosine", **base))
+    with pytest.raises(CheckpointError, match=r"optimizer adamw \(now sgd\).*schedule cosine"):
+        train(TrainArgs(resume=True, **{**base, "steps": 4}))
+    assert (
+        train(TrainArgs(resume=True, optimizer="adamw", schedule="cosine", **{**base, "steps": 4}))[
+            "steps"
+        ]
+        == 4
+    )

@@ -191,6 +191,10 @@ class Run:
     resumed: bool = False
 
 
+# what --resume must be given as the run was: the optimiser's state and the schedule depend on them
+RESUME_SAME = ("optimizer", "lr", "momentum", "schedule", "warmup", "weight_decay", "batch_size")
+
+
 def read_resume(args: TrainArgs, last: Path, rank: int) -> dict[str, Any] | None:
     """The checkpoint --resume continues, None for a new run; another variant or preset is an
     error, not a silent restart."""
@@ -205,6 +209,14 @@ def read_resume(args: TrainArgs, last: Path, rank: int) -> dict[str, Any] | None
         raise CheckpointError(
             f"{last} is a {ckpt['config'].variant} / {ckpt['config'].preset} run; "
             f"cannot resume it as {args.variant} / {args.preset}"
+        )
+    before = ckpt.get("train_args") or {}
+    changed = [k for k in RESUME_SAME if k in before and before[k] != getattr(args, k)]
+    if changed:
+        was = ", ".join(f"{k} {before[k]} (now {getattr(args, k)})" for k in changed)
+        raise CheckpointError(
+            f"{last} was trained with {was}; resume it with the same (the optimiser's state "
+            "and the schedule belong to them), or start a new run elsewhere"
         )
     return ckpt
 
