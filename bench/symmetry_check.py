@@ -18,20 +18,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from tcgen.config import GeneratorConfig
 from tcgen.library import tool_library
-from tcgen.symmetry import find_symmetry, principal_frame, self_iou
+from tcgen.symmetry import covers, find_symmetry, principal_frame, self_iou
 from tcgen.table import draw_table
-
-
-def covered(R: np.ndarray, sym) -> bool:
-    """R is the identity or a listed turn, each composed with any turn about the axis."""
-    axis = None if sym["axis"] is None else np.asarray(sym["axis"])
-    for q in [[0.0, 0.0, 0.0, 1.0], *sym["turns"]]:
-        D = Rotation.from_quat(q).as_matrix().T @ R
-        if axis is not None and np.allclose(D @ axis, axis, atol=1e-3):
-            return True
-        if axis is None and np.allclose(D, np.eye(3), atol=1e-3):
-            return True
-    return False
 
 
 def main() -> None:
@@ -76,7 +64,7 @@ def main() -> None:
                 flip = Rotation.from_rotvec(np.pi * axes[:, j]).as_matrix()
                 if self_iou(solid, flip, centre) >= threshold:
                     flips_holding += 1
-                    missed += not covered(flip, sym)
+                    missed += not covers(sym, flip)
     n = counts["objects"]
     print(f"{n} objects from {args.tables} tables (tools and their candidate parts)")
     print(

@@ -9,25 +9,13 @@ import pytest
 from scipy.spatial.transform import Rotation
 from tcgen.config import GeneratorConfig
 from tcgen.library import tool_library
-from tcgen.symmetry import find_symmetry, principal_frame, self_iou
+from tcgen.symmetry import covers, find_symmetry, principal_frame, self_iou
 from tcgen.table import draw_table
 from tcgen.tools.base import Builder
 
 
 def _turns(sym) -> list[np.ndarray]:
     return [Rotation.from_quat(q).as_matrix() for q in sym["turns"]]
-
-
-def _covered(R: np.ndarray, sym) -> bool:
-    """R is the identity or a listed turn, each composed with any turn about the axis."""
-    axis = None if sym["axis"] is None else np.asarray(sym["axis"])
-    for T in [np.eye(3), *_turns(sym)]:
-        D = T.T @ R
-        if axis is not None and np.allclose(D @ axis, axis, atol=1e-3):
-            return True
-        if axis is None and np.allclose(D, np.eye(3), atol=1e-3):
-            return True
-    return False
 
 
 def _assert_turns_hold(solid: m3d.Manifold, sym, min_iou: float = 0.95) -> None:
@@ -62,7 +50,7 @@ def test_a_box_has_three_flips_and_no_axis():
     assert len(sym["turns"]) == 3
     for k in range(3):
         flip = Rotation.from_rotvec(np.pi * np.eye(3)[k]).as_matrix()
-        assert _covered(flip, sym)
+        assert covers(sym, flip)
     _assert_turns_hold(box, sym)
 
 
@@ -73,7 +61,7 @@ def test_a_square_rod_has_quarter_turns_and_four_flips():
     # about its length: 90, 180, 270; across it: the two face normals and the two diagonals
     assert len(sym["turns"]) == 7
     quarter = Rotation.from_rotvec(np.pi / 2 * np.array([1.0, 0, 0])).as_matrix()
-    assert _covered(quarter, sym)
+    assert covers(sym, quarter)
     _assert_turns_hold(rod, sym)
 
 
@@ -98,8 +86,8 @@ def test_the_threshold_is_a_config_field_and_lower_finds_more():
     ).translate((0.14, 0, 0))
     end_for_end = Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix()
     assert 0.85 < self_iou(solid, end_for_end, principal_frame(solid)[0]) < 0.99
-    assert not _covered(end_for_end, find_symmetry(solid, 0.99))
-    assert _covered(end_for_end, find_symmetry(solid, 0.85))
+    assert not covers(find_symmetry(solid, 0.99), end_for_end)
+    assert covers(find_symmetry(solid, 0.85), end_for_end)
     with pytest.raises(ValueError, match="symmetry_iou"):
         GeneratorConfig(symmetry_iou=1.0)
 
@@ -139,7 +127,7 @@ def test_no_principal_flip_that_holds_is_missed(tables):
             for k in range(3):
                 flip = Rotation.from_rotvec(np.pi * axes[:, k]).as_matrix()
                 if self_iou(solid, flip, centre) >= 0.95:
-                    assert _covered(flip, sym)
+                    assert covers(sym, flip)
                     checked += 1
             _assert_turns_hold(solid, sym)
     assert checked > 0

@@ -72,11 +72,24 @@ _CACHE_SIZE = 256
 def _cached(key: bytes, solid, vertices, faces, min_iou: float) -> Symmetry:
     hit = _CACHE.get((key, min_iou))
     if hit is None:
-        hit = _search(solid, vertices, faces, min_iou)
+        hit = _search(solid, vertices, faces, min_iou, key)
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
         _CACHE[(key, min_iou)] = hit
     return {"center": list(hit["center"]), "axis": hit["axis"], "turns": list(hit["turns"])}
+
+
+def covers(symmetry: Symmetry, rotation: np.ndarray, atol: float = 1e-3) -> bool:
+    """Whether a rotation (3x3, about the symmetry's centre, in the object's frame) is one the
+    symmetry lists: the identity or a turn, either composed with any turn about the axis."""
+    axis = None if symmetry["axis"] is None else np.asarray(symmetry["axis"])
+    for q in [[0.0, 0.0, 0.0, 1.0], *symmetry["turns"]]:
+        D = Rotation.from_quat(q).as_matrix().T @ rotation
+        if axis is not None and np.allclose(D @ axis, axis, atol=atol):
+            return True
+        if axis is None and np.allclose(D, np.eye(3), atol=atol):
+            return True
+    return False
 
 
 def self_iou(solid: m3d.Manifold, rotation: np.ndarray, center: np.ndarray) -> float:
@@ -99,7 +112,9 @@ def principal_frame(solid: m3d.Manifold) -> tuple[np.ndarray, np.ndarray]:
 class _Checker:
     """Decides whether turns about the centre of volume keep the solid (filter, then boolean)."""
 
-    def __init__(self, solid: m3d.Manifold, vertices: np.ndarray, faces: np.ndarray, min_iou):
+    def __init__(
+        self, solid: m3d.Manifold, vertices: np.ndarray, faces: np.ndarray, min_iou, key: bytes
+    ):
         self.solid = solid
         self.min_iou = min_iou
         self.center, self.axes, second, third, volume = _moments(vertices, faces)
@@ -111,7 +126,7 @@ class _Checker:
         self.tolerance = MESH_TOLERANCE * float(np.ptp(self.local, axis=0).max())
         self.moved = 2.0 * (1.0 - min_iou) / (1.0 + min_iou) * volume  # most volume a turn moves
         self.kept = 2.0 * min_iou / (1.0 + min_iou)  # least share of the volume a turn keeps
-        self.inside = _points_inside(solid, vertices, faces) - self.center
+        self.inside = _points_inside(solid, vertices, key) - self.center
 
     def holds(self, R: np.ndarray) -> bool:
         """R: rotation in principal coordinates."""
@@ -152,8 +167,8 @@ class _Checker:
         return self.axes @ R @ self.axes.T
 
 
-def _search(solid, vertices, faces, min_iou: float) -> Symmetry:
-    check = _Checker(solid, vertices, faces, min_iou)
+def _search(solid, vertices, faces, min_iou: float, key: bytes) -> Symmetry:
+    check = _Checker(solid, vertices, faces, min_iou, key)
     axis = next(
         (
             k
@@ -220,13 +235,10 @@ def _closure(check: _Checker, generators: list[np.ndarray]) -> list[np.ndarray]:
     return group[1:]
 
 
-def _points_inside(solid: m3d.Manifold, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def _points_inside(solid: m3d.Manifold, vertices: np.ndarray, key: bytes) -> np.ndarray:
     """SAMPLE_POINTS points drawn uniformly inside the solid (from its bounding box, kept by
-    winding number), seeded by the mesh itself so the same mesh always gets the same ones."""
-    seed = np.frombuffer(
-        blake2b(vertices.tobytes() + faces.tobytes(), digest_size=8).digest(), "<u8"
-    )
-    rng = np.random.default_rng(int(seed[0]))
+    winding number), seeded by the mesh's content key so the same mesh gets the same ones."""
+    rng = np.random.default_rng(int.from_bytes(key, "little"))
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     fill = solid.volume() / max(float(np.prod(hi - lo)), 1e-18)
     found: list[np.ndarray] = []
@@ -296,4 +308,11 @@ def _floats(a) -> list[float]:
     return [float(x) for x in np.asarray(a).ravel()]
 
 
-__all__ = ["DEFAULT_MIN_IOU", "Symmetry", "find_symmetry", "principal_frame", "self_iou"]
+__all__ = [
+    "DEFAULT_MIN_IOU",
+    "Symmetry",
+    "covers",
+    "find_symmetry",
+    "principal_frame",
+    "self_iou",
+]
