@@ -3,7 +3,7 @@ part's rotation error (symmetry-forgiving) and attach-point error on held-out sa
 quick stage before training the whole model.
 
     .venv/bin/python bench/geometry/branch_alone.py --train /work/runs/geo/train \
-        --test /work/runs/geo/test --minutes 10
+        --test /work/runs/geo/test --minutes 10 [--geometry table|crop]
 """
 
 from __future__ import annotations
@@ -17,11 +17,10 @@ import numpy as np
 import torch
 from tcmodel.config import model_config
 from tcmodel.data import ShardDataset, collate
-from tcmodel.model.geometry import GeometryBranch
-from tcmodel.model.losses import object_losses, pad_cat
+from tcmodel.model.losses import Criterion, pad_cat
 from tcmodel.model.rotations import quaternion_to_matrix
 from tcmodel.model.targets import jitter_boxes
-from tcmodel.model.tcgrcnn import GEOMETRY_WEIGHTS
+from tcmodel.model.tcgrcnn import GEOMETRY_BRANCHES, GEOMETRY_WEIGHTS
 
 OBJ_PAD = {"obj_uv": 0.0, "obj_q": 0.0, "obj_valid": False}
 
@@ -67,40 +66,37 @@ def main() -> None:
     p.add_argument("--train", required=True)
     p.add_argument("--test", required=True)
     p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--steps", type=int, default=None, help="stop here if sooner")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--test-samples", type=int, default=200)
     p.add_argument("--out", default=None, help="save the branch's state dict here")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--no-turns", action="store_true", help="no in-plane turns of the crops")
+    p.add_argument("--geometry", default="table", choices=sorted(GEOMETRY_BRANCHES))
     a = p.parse_args()
     torch.manual_seed(a.seed)
-    cfg = model_config("tc-grcnn-sr", "small")
-    branch = GeometryBranch(cfg)
-    if a.no_turns:
-        branch.turns = lambda n, like: None
+    torch.set_num_threads(1)
+    cfg = model_config("tc-grcnn-sr", "small", geometry=a.geometry)
+    branch = GEOMETRY_BRANCHES[a.geometry](cfg)
+    criterion = Criterion(**GEOMETRY_WEIGHTS)
+
+    def forward(batch, tool_boxes, part_boxes):
+        if a.geometry == "table":
+            return branch(batch.tool, batch.parts, tool_boxes, part_boxes, batch.views)
+        return branch(batch.tool, batch.parts, tool_boxes, part_boxes)
     opt = torch.optim.AdamW(branch.parameters(), lr=a.lr)
     data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
     stream = iter(torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate))
     start, step = time.monotonic(), 0
-    while time.monotonic() - start < a.minutes * 60:
+    while time.monotonic() - start < a.minutes * 60 and step != a.steps:
         batch = next(stream)
         x = inputs(batch)
         size = cfg.input_size
         tool_boxes = [jitter_boxes(t["tool_box"], cfg.box_jitter, size) for t in batch.targets]
         part_boxes = [jitter_boxes(t["part_boxes"], cfg.box_jitter, size) for t in batch.targets]
-        out = branch(batch.tool, batch.parts, tool_boxes, part_boxes)
+        out = forward(batch, tool_boxes, part_boxes)
         w = GEOMETRY_WEIGHTS
-        attach, rot = object_losses(
-            out,
-            x["obj_uv"],
-            x["obj_q"],
-            x["obj_valid"],
-            x["tool_q"],
-            x["turns"],
-            x["turns_valid"],
-            w["attach"] / w["quaternion"],
-        )
+        attach, rot = criterion.object_losses(out, batch.targets)
         loss = w["attach"] * attach + w["quaternion"] * rot
         opt.zero_grad()
         loss.backward()
@@ -112,6 +108,7 @@ def main() -> None:
                 f"rot {float(rot):.3f}",
                 flush=True,
             )
+    minutes = (time.monotonic() - start) / 60
     branch.eval()
     test = ShardDataset(a.test, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
     degs, pxs, centres, headings = [], [], [], []
@@ -121,9 +118,8 @@ def main() -> None:
             a.test_samples // 8,
         ):
             x = inputs(batch)
-            out = branch(
-                batch.tool,
-                batch.parts,
+            out = forward(
+                batch,
                 [t["tool_box"] for t in batch.targets],
                 [t["part_boxes"] for t in batch.targets],
             )
@@ -139,7 +135,7 @@ def main() -> None:
         json.dumps(
             {
                 "steps": step,
-                "minutes": a.minutes,
+                "minutes": round(minutes, 1),
                 "parts": len(d),
                 "part_rot_deg_median": float(np.median(d)),
                 "part_rot_acc_30": float((d <= 30).mean()),

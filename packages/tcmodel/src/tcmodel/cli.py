@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from .arguments import OutputError, check_writable, device_name, device_or_auto, positive_int
-from .config import PRESETS, VARIANTS, ConfigError
+from .config import GEOMETRIES, PRESETS, VARIANTS, ConfigError
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -21,6 +21,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="run directory")
     p.add_argument("--variant", default="tc-grcnn-sr", choices=list(VARIANTS))
     p.add_argument("--preset", default="small", choices=list(PRESETS))
+    p.add_argument(
+        "--geometry",
+        choices=list(GEOMETRIES),
+        help="where rotations and attach points come from (docs/model.md); "
+        "default: the config's, the table-frame branch",
+    )
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch-size", type=int, default=2)
     p.add_argument("--lr", type=float, default=0.001)
@@ -73,6 +79,7 @@ def _train(args: argparse.Namespace) -> int:
             allow_incomplete=args.allow_incomplete,
             device=args.device,
             progress=not args.no_progress,
+            model_overrides={"geometry": args.geometry} if args.geometry else {},
         )
     )
     if summary.get("rank") in (None, 0):

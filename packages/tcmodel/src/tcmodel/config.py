@@ -24,6 +24,9 @@ PAPER_NAMES = {
     "tc-grcnn-or": "TC-GRCNN(OR)",
     "tc-grcnn-sr": "TC-GRCNN(SR)",
 }
+# where rotations and attach points come from (docs/model.md): a CNN on top-down height maps in
+# the table frame, a CNN on image-plane depth crops, or the paper's linear heads
+GEOMETRIES = ("table", "crop", "heads")
 REFERENCE_WIDTH = 640  # the paper's SR sides and anchor sizes are given at 640x480
 
 
@@ -79,6 +82,8 @@ class ModelConfig:
     geometry: str = "crop"
     geometry_part: float = 240.0  # crop sides at 640 px width, scaled like the SR sides
     geometry_tool: float = 360.0
+    table_part: float = 0.32  # metres: sides of the table-frame branch's top-down crops
+    table_tool: float = 0.5
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -90,8 +95,10 @@ class ModelConfig:
             raise ConfigError(f"unknown norm {self.norm!r}; one of group, batch")
         if self.aggregate not in ("sum", "mean"):
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
-        if self.geometry not in ("crop", "heads"):
-            raise ConfigError(f"unknown geometry {self.geometry!r}; one of crop, heads")
+        if self.geometry not in GEOMETRIES:
+            raise ConfigError(
+                f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}"
+            )
         if self.max_parts < 2:
             raise ConfigError("max_parts must be at least 2: a pair needs two parts")
 

@@ -22,7 +22,8 @@ from tcgen import Sample
 from tcgen.sample import READABLE_VERSIONS, SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
 
-from .model.transform import prepare_depth, scale_boxes, scale_points
+from .model.table import Views
+from .model.transform import prepare_depth, scale_boxes, scale_intrinsics, scale_points
 from .symmetry import Symmetry, label_equivalents, tool_turns
 
 
@@ -112,6 +113,15 @@ def zoom_points(uv: torch.Tensor, s: float, size: tuple[int, int]) -> torch.Tens
     return (uv + 0.5 - c) * s + c - 0.5
 
 
+def zoom_intrinsics(K: torch.Tensor, s: float, size: tuple[int, int]) -> torch.Tensor:
+    """The 3x3 K of an image `zoom`ed by s (size (w, h)): `zoom_points` of the projection."""
+    w, h = size
+    k = K.clone()
+    k[0, 0], k[0, 2] = K[0, 0] * s, (K[0, 2] + 0.5 - w / 2) * s + w / 2 - 0.5
+    k[1, 1], k[1, 2] = K[1, 1] * s, (K[1, 2] + 0.5 - h / 2) * s + h / 2 - 0.5
+    return k
+
+
 def zoom(x: torch.Tensor, s: float) -> torch.Tensor:
     """(1, h, w) zoomed by s about the centre, same size, padded with table level (0)."""
     _, h, w = x.shape
@@ -137,8 +147,15 @@ def encode(
 
     Pair labels are reordered to the model's pair order: (0,1), (0,2), ..., (1,2), ...
     """
-    tool, (sx, sy) = prepare_depth(sample.tool_depth, input_size, depth_scale)
-    parts_image, _ = prepare_depth(sample.parts_depth, input_size, depth_scale)
+    tool, (sx, sy), tool_table = prepare_depth(sample.tool_depth, input_size, depth_scale)
+    parts_image, _, parts_table = prepare_depth(sample.parts_depth, input_size, depth_scale)
+    K = scale_intrinsics(sample.camera.intrinsics, sx, sy)
+    views = {
+        "tool_K": K,
+        "parts_K": K.clone(),
+        "tool_table": torch.tensor(tool_table),
+        "parts_table": torch.tensor(parts_table),
+    }
     n = len(sample.parts)
     if n < 2:
         raise DataError(f"sample {sample.scene_index} has {n} parts; a pair needs two")
@@ -159,7 +176,7 @@ def encode(
     q = torch.zeros((len(order), 2, 4))
     q[..., 3] = 1.0
     geometry = torch.zeros(len(order), dtype=torch.bool)
-    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
     for k, ((i, _), p) in enumerate(zip(order, labels, strict=True)):
         if p.fitness > 0 and p.attach_uv is not None and p.quaternions is not None:
             # labels list the geometry in the order of p.parts; the model's order is (i, j)
@@ -171,9 +188,9 @@ def encode(
             uv[k] = torch.tensor(a_uv, dtype=torch.float32)
             q[k] = torch.tensor(a_q, dtype=torch.float32)
             geometry[k] = True
-    equiv_uv, equiv_q, equiv_valid = pad_equivalents(equivalents, len(order))
-    obj_uv, obj_q, obj_valid = object_equivalents(
-        equiv_uv, equiv_q, equiv_valid, order, n, sample.tool.pose.orientation
+    equiv_uv, equiv_q, equiv_xyz, equiv_valid = pad_equivalents(equivalents, len(order))
+    obj_uv, obj_q, obj_xyz, obj_valid = object_equivalents(
+        equiv_uv, equiv_q, equiv_xyz, equiv_valid, order, n, sample.tool.pose.orientation
     )
     target = {
         "tool_box": scale_boxes(torch.tensor([sample.tool.box], dtype=torch.float32), sx, sy),
@@ -192,6 +209,7 @@ def encode(
         # the same per object, for the geometry branch: each part's R_k (not R_tool R_k^T)
         "obj_uv": scale_points(obj_uv, sx, sy),
         "obj_q": obj_q,
+        "obj_xyz": obj_xyz,  # camera frame, metres: what the table-frame branch regresses
         "obj_valid": obj_valid,
         "tool_q": torch.tensor(sample.tool.pose.orientation, dtype=torch.float32),
         "tool_turns": torch.tensor(
@@ -208,43 +226,50 @@ def encode(
         target["attach_uv"] = zoom_points(target["attach_uv"], s_parts, size)
         target["equiv_uv"] = zoom_points(target["equiv_uv"], s_parts, size)
         target["obj_uv"] = zoom_points(target["obj_uv"], s_parts, size)
+        views["tool_K"] = zoom_intrinsics(views["tool_K"], s_tool, size)
+        views["parts_K"] = zoom_intrinsics(views["parts_K"], s_parts, size)
     meta = {
         "job_seed": sample.job_seed,
         "scene_index": sample.scene_index,
         "scale": (sx, sy),
         "native_size": (sample.camera.width, sample.camera.height),
     }
-    return {"tool": tool, "parts": parts_image, "target": target, "meta": meta}
+    return {"tool": tool, "parts": parts_image, "target": target, "views": views, "meta": meta}
 
 
 def pad_equivalents(
-    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray]]], pairs: int
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-pair, per-part equivalents (pixels, quaternions) -> (P, 2, E, 2), (P, 2, E, 4) and
-    the (P, 2, E) mask of the real ones, E the most any part has (at least 1)."""
-    e = max([len(q) for parts in equivalents.values() for _, q in parts], default=1)
+    equivalents: dict[int, list[tuple[np.ndarray, np.ndarray, np.ndarray]]], pairs: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-pair, per-part equivalents (pixels, quaternions, points) -> (P, 2, E, 2),
+    (P, 2, E, 4), (P, 2, E, 3) and the (P, 2, E) mask of the real ones, E the most any part has
+    (at least 1)."""
+    e = max([len(q) for parts in equivalents.values() for _, q, _ in parts], default=1)
     uv = torch.zeros((pairs, 2, e, 2))
     q = torch.zeros((pairs, 2, e, 4))
     q[..., 3] = 1.0
+    xyz = torch.zeros((pairs, 2, e, 3))
     valid = torch.zeros((pairs, 2, e), dtype=torch.bool)
     for k, parts in equivalents.items():
-        for m, (p_uv, p_q) in enumerate(parts):
+        for m, (p_uv, p_q, p_xyz) in enumerate(parts):
             uv[k, m, : len(p_uv)] = torch.from_numpy(p_uv.astype(np.float32))
             q[k, m, : len(p_q)] = torch.from_numpy(p_q.astype(np.float32))
+            xyz[k, m, : len(p_xyz)] = torch.from_numpy(p_xyz.astype(np.float32))
             valid[k, m, : len(p_q)] = True
-    return uv, q, valid
+    return uv, q, xyz, valid
 
 
 def object_equivalents(
     equiv_uv: torch.Tensor,
     equiv_q: torch.Tensor,
+    equiv_xyz: torch.Tensor,
     equiv_valid: torch.Tensor,
     order: Sequence[tuple[int, int]],
     parts: int,
     tool_orientation: Sequence[float],
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Each part's equivalent labels on its own: (n, E, 2) attach points, (n, E, 4) orientations
-    R_k' = q'^T R_tool, (n, E) mask (all False for a part in no pair with geometry).
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each part's equivalent labels on its own: (n, E, 2) attach pixels, (n, E, 4) orientations
+    R_k' = q'^T R_tool, (n, E, 3) attach points, (n, E) mask (all False for a part in no pair
+    with geometry).
 
     A part's labels are the same in every pair it is in (its attach point is its own frame's
     origin, its pair rotation R_tool R_k^T), so they are read from the first pair that has it.
@@ -253,6 +278,7 @@ def object_equivalents(
     uv = torch.zeros((parts, e, 2))
     q = torch.zeros((parts, e, 4))
     q[..., 3] = 1.0
+    xyz = torch.zeros((parts, e, 3))
     valid = torch.zeros((parts, e), dtype=torch.bool)
     tool = Rotation.from_quat(np.asarray(tool_orientation, dtype=np.float64))
     for k, pair in enumerate(order):
@@ -263,8 +289,9 @@ def object_equivalents(
             pair_q = Rotation.from_quat(equiv_q[k, m][v].double().numpy())
             q[part, : int(v.sum())] = torch.from_numpy((pair_q.inv() * tool).as_quat()).float()
             uv[part] = equiv_uv[k, m]
+            xyz[part] = equiv_xyz[k, m]
             valid[part] = v
-    return uv, q, valid
+    return uv, q, xyz, valid
 
 
 @dataclass
@@ -272,6 +299,7 @@ class Batch:
     tool: torch.Tensor  # (B, 1, h, w)
     parts: torch.Tensor
     targets: list[dict[str, torch.Tensor]]
+    views: Views
     meta: list[dict[str, Any]]
     samples: list[Sample] = field(default_factory=list)  # only when the dataset keeps them
 
@@ -280,6 +308,7 @@ class Batch:
             self.tool.to(device),
             self.parts.to(device),
             [{k: v.to(device) for k, v in t.items()} for t in self.targets],
+            self.views.to(device),
             self.meta,
             self.samples,
         )
@@ -293,6 +322,7 @@ def collate(items: list[dict[str, Any]]) -> Batch:
         tool=torch.stack([it["tool"] for it in items]),
         parts=torch.stack([it["parts"] for it in items]),
         targets=[it["target"] for it in items],
+        views=Views.stack([it["views"] for it in items]),
         meta=[it["meta"] for it in items],
         samples=[it["sample"] for it in items if "sample" in it],
     )

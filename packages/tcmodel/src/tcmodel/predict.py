@@ -19,7 +19,8 @@ from tcgen.camera import depth_m
 from .checkpoint import build_model, read_checkpoint
 from .config import ModelConfig
 from .metrics import Prediction
-from .model.transform import prepare_depth, scale_boxes
+from .model.table import Views
+from .model.transform import prepare_depth, scale_boxes, scale_intrinsics
 
 
 def to_native(out: dict[str, Any], scale: tuple[float, float]) -> Prediction:
@@ -112,8 +113,14 @@ class Predictor:
             pose = camera.get("pose_world") or {"position": [0, 0, 0], "orientation": [0, 0, 0, 1]}
             camera = Camera(camera["width"], camera["height"], list(camera["K"]), Pose(**pose))
         tool_d, parts_d = depth_m(tool_depth), depth_m(parts_depth)
-        tool, scale = prepare_depth(tool_d, self.cfg.input_size, self.cfg.depth_scale)
-        parts, _ = prepare_depth(parts_d, self.cfg.input_size, self.cfg.depth_scale)
+        tool, scale, tool_table = prepare_depth(tool_d, self.cfg.input_size, self.cfg.depth_scale)
+        parts, _, parts_table = prepare_depth(parts_d, self.cfg.input_size, self.cfg.depth_scale)
+        views = None
+        if camera is not None:
+            K = scale_intrinsics(camera.intrinsics, *scale)[None].to(self.device)
+            views = Views(
+                K, K, torch.tensor([tool_table]).to(K), torch.tensor([parts_table]).to(K)
+            )
         given = None
         if boxes is not None:
             tool_box = torch.tensor(boxes[0], dtype=torch.float32).reshape(1, 4)
@@ -124,7 +131,9 @@ class Predictor:
                 [scale_boxes(tool_box, *scale).to(self.device)],
                 [scale_boxes(part_boxes, *scale).to(self.device)],
             )
-        out = self.model(tool[None].to(self.device), parts[None].to(self.device), boxes=given)
+        out = self.model(
+            tool[None].to(self.device), parts[None].to(self.device), boxes=given, views=views
+        )
         return Result(to_native(out.sample(0), scale), parts_d, camera)
 
     def predict_sample(self, sample: Sample, gt_boxes: bool = False) -> Result:

@@ -238,9 +238,10 @@ def match_pair(
 
 def label_equivalents(
     sample: Any, pair: Any, axis_steps: int = LOSS_AXIS_STEPS
-) -> list[tuple[np.ndarray, np.ndarray]]:
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """For each part of a labelled pair (in the order of `pair.parts`): (E, 2) attach points in
-    the sample's pixels and (E, 4) quaternions equivalent to its label, the label first.
+    the sample's pixels, (E, 4) quaternions and (E, 3) camera-frame attach points equivalent to
+    its label, the label first.
 
     The pixels are the label's `attach_uv` moved by the projection of each equivalent point, so
     the label itself stays exactly as given.
@@ -259,5 +260,5 @@ def label_equivalents(
         )
         uv = np.asarray(pair.attach_uv[m], dtype=np.float64)
         projected = sample.camera.project(points)
-        out.append((uv + projected - projected[0], quats))
+        out.append((uv + projected - projected[0], quats, points))
     return out

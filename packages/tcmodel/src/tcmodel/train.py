@@ -253,7 +253,7 @@ def build(
 def train_one_step(run: Run, args: TrainArgs, batch: Batch) -> dict[str, float]:
     """Forward, backward and an optimiser step on one batch, at the lr of `run.step`; returns
     the step's losses (and their sum, "loss") and advances `run.step`."""
-    result = run.net(batch.tool, batch.parts, batch.targets)
+    result = run.net(batch.tool, batch.parts, batch.targets, views=batch.views)
     loss = torch.stack(list(result.losses.values())).sum()
     if not math.isfinite(float(loss.detach())):
         raise TrainError(f"loss is {float(loss)} at step {run.step + 1}; lower --lr")

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
@@ -32,6 +33,9 @@ from torch import Tensor, nn
 from ..config import ModelConfig
 from .rotations import matrix_to_quaternion, rot_z, rotation_from_6d
 from .trunk import norm_layer
+
+if TYPE_CHECKING:
+    from .table_geometry import Poses
 
 CROP = 48  # samples per side of every crop
 
@@ -42,10 +46,12 @@ class ObjectGeometry:
 
     part_rotations: Tensor  # (N, 3, 3) R_k of every candidate part, samples concatenated
     part_uv: Tensor  # (N, 2) attach point pixel (u, v), pixel centres at integers
-    part_side: float  # crop side in input pixels: the unit of the attach regression
+    part_side: float | Tensor  # crop side in input pixels (or (N,) per part): the attach unit
     tool_rotations: Tensor  # (B, 3, 3) R_tool
     part_hypotheses: Hypotheses | None = None  # every answer, for the losses
     tool_hypotheses: Hypotheses | None = None
+    part_poses: Poses | None = None  # the table-frame branch's answers, for its losses
+    tool_poses: Poses | None = None
 
 
 def crops(images: Tensor, boxes: list[Tensor], side: float, angles: Tensor | None) -> Tensor:
@@ -107,10 +113,12 @@ def level(x: Tensor) -> Tensor:
 
 
 class CropNet(nn.Module):
-    """(N, 1, 48, 48) crop -> (N, out) through strided convolutions to 6x6 and a flatten: where
-    in the crop a feature lies stays in the vector."""
+    """(N, channels, 48, 48) crop -> (N, out) through strided convolutions to 6x6 and a flatten:
+    where in the crop a feature lies stays in the vector."""
 
-    def __init__(self, out: int, norm: str, width: int = 32, hidden: int = 256) -> None:
+    def __init__(
+        self, out: int, norm: str, width: int = 32, hidden: int = 256, channels: int = 1
+    ) -> None:
         super().__init__()
         n = norm_layer(norm)
 
@@ -118,7 +126,7 @@ class CropNet(nn.Module):
             return [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), n(cout), nn.ReLU(inplace=True)]
 
         self.features = nn.Sequential(
-            *block(1, width, 1),
+            *block(channels, width, 1),
             *block(width, width, 2),  # 24
             *block(width, 2 * width, 2),  # 12
             *block(2 * width, 2 * width, 2),  # 6
@@ -249,5 +257,6 @@ def assemble(
     index = first[owner][:, None] + pairs  # (P, 2) rows of the concatenated parts
     uv = geometry.part_uv[index]
     r = geometry.tool_rotations[owner][:, None] @ geometry.part_rotations[index].transpose(-1, -2)
-    scale = uv.new_full(uv.shape, geometry.part_side)
+    side = geometry.part_side
+    scale = side[index][..., None].expand_as(uv) if isinstance(side, Tensor) else uv.new_full(uv.shape, side)
     return uv, scale, matrix_to_quaternion(r)

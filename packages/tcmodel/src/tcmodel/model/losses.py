@@ -30,6 +30,7 @@ from .geometry import ObjectGeometry
 from .output import TCOutput
 from .pairs import segment_log_softmax
 from .rotations import quaternion_to_matrix
+from .table_geometry import table_losses
 
 
 def quaternion_l1(pred: Tensor, target: Tensor) -> Tensor:
@@ -164,6 +165,42 @@ class Criterion(nn.Module):
         super().__init__()
         self.weights = {"fitness": fitness, "attach": attach, "quaternion": quaternion}
 
+    def object_losses(
+        self, objects: ObjectGeometry, targets: list[dict[str, Tensor]]
+    ) -> tuple[Tensor, Tensor]:
+        """The geometry branch's (attach, rotation) losses, per object."""
+        turns = pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0)
+        turns_valid = pad_cat(
+            [torch.ones_like(t["tool_turns"][None, :, 0], dtype=torch.bool) for t in targets],
+            1,
+            False,
+        )
+        tool_q = torch.stack([t["tool_q"] for t in targets])
+        obj_q = pad_cat([t["obj_q"] for t in targets], 1, 0.0)
+        obj_valid = pad_cat([t["obj_valid"] for t in targets], 1, False)
+        ratio = self.weights["attach"] / self.weights["quaternion"]
+        if objects.part_poses is not None:
+            tool_labels = quaternion_to_matrix(turns) @ quaternion_to_matrix(tool_q)[:, None]
+            return table_losses(
+                objects,
+                quaternion_to_matrix(obj_q),
+                pad_cat([t["obj_xyz"] for t in targets], 1, 0.0),
+                obj_valid,
+                tool_labels,
+                turns_valid,
+                ratio,
+            )
+        return object_losses(
+            objects,
+            pad_cat([t["obj_uv"] for t in targets], 1, 0.0),
+            obj_q,
+            obj_valid,
+            tool_q,
+            turns,
+            turns_valid,
+            ratio,
+        )
+
     def forward(self, out: TCOutput, targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
         counts = torch.bincount(out.owner, minlength=len(targets))
         first = torch.cat([counts.new_zeros(1), counts.cumsum(0)[:-1]])
@@ -178,21 +215,7 @@ class Criterion(nn.Module):
 
         geometry = torch.cat([t["geometry"] for t in targets])
         if out.objects is not None:
-            turns_valid = pad_cat(
-                [torch.ones_like(t["tool_turns"][None, :, 0], dtype=torch.bool) for t in targets],
-                1,
-                False,
-            )
-            losses["attach"], losses["quaternion"] = object_losses(
-                out.objects,
-                pad_cat([t["obj_uv"] for t in targets], 1, 0.0),
-                pad_cat([t["obj_q"] for t in targets], 1, 0.0),
-                pad_cat([t["obj_valid"] for t in targets], 1, False),
-                torch.stack([t["tool_q"] for t in targets]),
-                pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0),
-                turns_valid,
-                self.weights["attach"] / self.weights["quaternion"],
-            )
+            losses["attach"], losses["quaternion"] = self.object_losses(out.objects, targets)
         elif bool(geometry.any()):
             turns = pad_cat([t["tool_turns"][None] for t in targets], 1, 0.0)[out.owner][geometry]
             turns_valid = pad_cat(

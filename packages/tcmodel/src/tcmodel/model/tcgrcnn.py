@@ -17,12 +17,15 @@ from .output import TCOutput
 from .pairs import PairFeatures, enumerate_pairs, segment_log_softmax
 from .rois import RoIs
 from .rpn import build_rpn, image_list
+from .table import Views
+from .table_geometry import TableGeometry
 from .targets import false_parts, jitter_boxes, with_false_parts
 from .trunk import Trunk
 
 # the geometry branch's losses (crop-side units, chordal distance) weighted to the order of the
 # fitness loss
 GEOMETRY_WEIGHTS = {"attach": 4.0, "quaternion": 1.0}
+GEOMETRY_BRANCHES: dict[str, type[nn.Module]] = {"table": TableGeometry, "crop": GeometryBranch}
 
 
 class TCGRCNN(nn.Module):
@@ -47,7 +50,7 @@ class TCGRCNN(nn.Module):
         self.pair_features = PairFeatures(cfg, self.trunk.out_channels)
         self.relation = build_relation(cfg, self.pair_features.out_features)
         self.heads = Heads(self.relation.out_features, geometry=cfg.geometry == "heads")
-        self.geometry = GeometryBranch(cfg) if cfg.geometry == "crop" else None
+        self.geometry = GEOMETRY_BRANCHES[cfg.geometry](cfg) if cfg.geometry != "heads" else None
         self.criterion = Criterion(**GEOMETRY_WEIGHTS) if self.geometry else Criterion()
 
     @torch.no_grad()
@@ -73,23 +76,26 @@ class TCGRCNN(nn.Module):
         parts: Tensor,
         targets: list[dict[str, Tensor]] | None = None,
         boxes: tuple[list[Tensor], list[Tensor]] | None = None,
+        views: Views | None = None,
     ) -> TCOutput:
         """tool, parts: (B, 1, h, w) prepared depth. With targets, the pair branch reads the
         ground-truth boxes (jittered while training) and the losses are filled in. With `boxes`
         instead, (tool (1, 4), parts (n, 4)) per sample in input pixels, the pair branch reads
-        those and no box is detected (geometry judged apart from detection: --gt-boxes)."""
+        those and no box is detected (geometry judged apart from detection: --gt-boxes). `views`
+        (the camera at the input size, each image's table depth) are what the table-frame
+        geometry branch needs to work in metres."""
         if targets is not None and boxes is not None:
             raise ValueError("give targets (training) or boxes (--gt-boxes), not both")
         features = self.trunk(torch.cat([tool, parts]))
         if boxes is not None:
             return self.pair_branch(
-                tool, parts, features, list(boxes[0]), list(boxes[1]), None, None
+                tool, parts, features, list(boxes[0]), list(boxes[1]), None, None, views
             )
         tool_boxes, tool_scores, part_boxes, part_scores, targets, losses = self.detect(
             tool, parts, features, targets
         )
         result = self.pair_branch(
-            tool, parts, features, tool_boxes, part_boxes, tool_scores, part_scores
+            tool, parts, features, tool_boxes, part_boxes, tool_scores, part_scores, views
         )
         if targets is not None:
             result.losses = {**losses, **self.criterion(result, targets)}
@@ -152,6 +158,7 @@ class TCGRCNN(nn.Module):
         part_boxes: list[Tensor],
         tool_scores: list[Tensor] | None,
         part_scores: list[Tensor] | None,
+        views: Views | None = None,
     ) -> TCOutput:
         """RoIs, pair features, relation and heads on the given boxes (features: the trunk's, the
         B tool images then the B parts images), and the geometry branch on the images."""
@@ -164,8 +171,11 @@ class TCGRCNN(nn.Module):
         phi = self.pair_features(part_pooled, tool_pooled, counts, pairs, owner)
         out = self.heads(self.relation(phi, owner))
         objects = None
-        if self.geometry is not None:
+        if isinstance(self.geometry, TableGeometry):
+            objects = self.geometry(tool, parts, tool_boxes, part_boxes, views)
+        elif self.geometry is not None:
             objects = self.geometry(tool, parts, tool_boxes, part_boxes)
+        if objects is not None:
             attach_uv, scale, quaternions = assemble(objects, pairs, owner, counts)
         else:
             assert out.attach is not None and out.quaternions is not None

@@ -14,21 +14,23 @@ import torch.nn.functional as F
 from tcgen.camera import depth_m
 
 
-def normalise_depth(depth_m: torch.Tensor, depth_scale: float) -> torch.Tensor:
-    """(H, W) depth in metres, 0 = no reading -> (H, W) height above the table / depth_scale."""
+def normalise_depth(depth_m: torch.Tensor, depth_scale: float) -> tuple[torch.Tensor, float]:
+    """(H, W) depth in metres, 0 = no reading -> ((H, W) height above the table / depth_scale,
+    the table's depth in metres: 0 when nothing reads)."""
     valid = depth_m > 0
     if not bool(valid.any()):
-        return torch.zeros_like(depth_m)
+        return torch.zeros_like(depth_m), 0.0
     table = depth_m[valid].median()
     x = (table - depth_m) / depth_scale
     x = torch.where(valid, x, torch.zeros_like(x))
-    return x.clamp_(-4.0, 12.0)
+    return x.clamp_(-4.0, 12.0), float(table)
 
 
 def prepare_depth(
     depth: np.ndarray | torch.Tensor, input_size: tuple[int, int], depth_scale: float
-) -> tuple[torch.Tensor, tuple[float, float]]:
-    """Depth (uint16 millimetres or float metres, (H, W)) -> ((1, h, w) input, (sx, sy)).
+) -> tuple[torch.Tensor, tuple[float, float], float]:
+    """Depth (uint16 millimetres or float metres, (H, W)) -> ((1, h, w) input, (sx, sy), the
+    table's depth in metres).
 
     (sx, sy) multiply native pixel coordinates into input ones.
     """
@@ -39,10 +41,19 @@ def prepare_depth(
     depth = depth.float()
     h0, w0 = depth.shape
     w, h = input_size
-    x = normalise_depth(depth, depth_scale)[None, None]
+    x, table = normalise_depth(depth, depth_scale)
+    x = x[None, None]
     if (h0, w0) != (h, w):
         x = F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
-    return x[0], (w / w0, h / h0)
+    return x[0], (w / w0, h / h0), table
+
+
+def scale_intrinsics(K: np.ndarray | torch.Tensor, sx: float, sy: float) -> torch.Tensor:
+    """A camera's 3x3 K for its pixels scaled by (sx, sy) (`scale_points`' convention)."""
+    k = torch.as_tensor(np.asarray(K, dtype=np.float32).reshape(3, 3)).clone()
+    k[0, 0], k[0, 2] = k[0, 0] * sx, (k[0, 2] + 0.5) * sx - 0.5
+    k[1, 1], k[1, 2] = k[1, 1] * sy, (k[1, 2] + 0.5) * sy - 0.5
+    return k
 
 
 def scale_boxes(boxes: torch.Tensor, sx: float, sy: float) -> torch.Tensor:

@@ -1,0 +1,150 @@
+"""The table under each image, fitted from its depth, and top-down height maps of the objects on it.
+
+A part resting on a table has a few stable poses (which of its faces is down) and any heading
+about the table's normal; seen through a tilted camera both are mixed into every axis of the
+camera frame. So the geometry branch works in the *table frame*, fitted from the depth itself at
+training and at test time alike (as `tcrobot.perception` does): z the plane's normal towards the
+camera, x the camera's x axis laid onto the plane. Its crops are orthographic height maps of a
+fixed side in metres about each object, made by dropping every pixel's back-projected point into
+a grid on the table: the same part reads the same at any distance, tilt and resolution, and a
+turn of the crop about its centre is exactly a turn of the scene about the table's normal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+PLANE_STEP = 2  # every second pixel each way is plenty for three plane parameters
+PLANE_BANDS = (0.03, 0.01, 0.005)  # m: each refit keeps the points this near the last plane
+
+
+@dataclass
+class Views:
+    """What turns the prepared images back into metres: each image's intrinsics at the model's
+    input size (pixel centres at integers; the two differ once augmentation zooms one) and its
+    table depth, the median of its valid depths (the prepared height x is back at depth
+    d = table - x * depth_scale)."""
+
+    tool_K: Tensor  # (B, 3, 3)
+    parts_K: Tensor
+    tool_table: Tensor  # (B,) metres
+    parts_table: Tensor
+
+    def to(self, device: torch.device | str) -> Views:
+        return Views(*(getattr(self, f.name).to(device) for f in dataclasses.fields(self)))
+
+    @classmethod
+    def stack(cls, views: list[dict[str, Tensor]]) -> Views:
+        """Per-sample dicts with this class's fields -> one batch."""
+        return cls(**{f.name: torch.stack([v[f.name] for v in views]) for f in dataclasses.fields(cls)})
+
+
+def points(images: Tensor, K: Tensor, table: Tensor, depth_scale: float) -> Tensor:
+    """(B, 1, h, w) prepared depth -> (B, h, w, 3) camera-frame points in metres."""
+    b, _, h, w = images.shape
+    depth = table[:, None, None] - images[:, 0] * depth_scale
+    v, u = torch.meshgrid(
+        torch.arange(h, device=images.device, dtype=images.dtype),
+        torch.arange(w, device=images.device, dtype=images.dtype),
+        indexing="ij",
+    )
+    fx, fy = K[:, 0, 0, None, None], K[:, 1, 1, None, None]
+    cx, cy = K[:, 0, 2, None, None], K[:, 1, 2, None, None]
+    return torch.stack([(u - cx) / fx * depth, (v - cy) / fy * depth, depth], -1)
+
+
+@dataclass
+class Tables:
+    """Per image: the table plane (unit normal towards the camera, a point on it) and the table
+    frame's axes in the camera frame, `frames` = camera_from_table (columns x, y, z)."""
+
+    normal: Tensor  # (B, 3)
+    origin: Tensor  # (B, 3)
+    frames: Tensor  # (B, 3, 3)
+
+    def heights(self, xyz: Tensor) -> Tensor:
+        """(B, ..., 3) camera-frame points -> (B, ...) metres above the table."""
+        shape = (len(xyz),) + (1,) * (xyz.dim() - 2) + (3,)
+        return ((xyz - self.origin.view(shape)) * self.normal.view(shape)).sum(-1)
+
+    def under(self, rays: Tensor, owner: Tensor) -> Tensor:
+        """(N, 3) camera rays of objects in images `owner` -> (N, 3) where each meets the
+        table: the point a crop is centred on."""
+        n, o = self.normal[owner], self.origin[owner]
+        t = (o * n).sum(-1) / (rays * n).sum(-1).clamp(max=-1e-6)
+        return rays * t[:, None]
+
+
+@torch.no_grad()
+def fit_tables(xyz: Tensor) -> Tables:
+    """(B, h, w, 3) points -> each image's table: least squares on every point, then again on
+    those within each of `PLANE_BANDS` of the last plane (the table is the bulk of the view;
+    the objects on it, a few centimetres tall, drop out by the second fit)."""
+    p = xyz[:, ::PLANE_STEP, ::PLANE_STEP].reshape(len(xyz), -1, 3)
+    w = torch.ones(p.shape[:2], device=p.device, dtype=p.dtype)
+    for band in (math.inf, *PLANE_BANDS):
+        if band != math.inf:
+            w = (((p - origin[:, None]) * normal[:, None]).sum(-1).abs() < band).to(p.dtype)
+        total = w.sum(1, keepdim=True).clamp(min=1.0)
+        origin = (w[..., None] * p).sum(1) / total
+        d = (p - origin[:, None]) * w[..., None].sqrt()
+        _, vectors = torch.linalg.eigh(d.transpose(1, 2) @ d)
+        normal = vectors[..., 0]  # least spread
+        normal = torch.where((normal * origin).sum(-1, keepdim=True) > 0, -normal, normal)
+    x = torch.zeros_like(normal)
+    x[:, 0] = 1.0
+    x = F.normalize(x - (x * normal).sum(-1, keepdim=True) * normal, dim=-1)
+    frames = torch.stack([x, torch.cross(normal, x, dim=-1), normal], -1)
+    return Tables(normal, origin, frames)
+
+
+def box_rays(boxes: Tensor, K: Tensor) -> Tensor:
+    """(N, 4) boxes (continuous pixel edges) and their images' (N, 3, 3) K -> (N, 3) rays
+    through the box centres."""
+    c = (boxes[:, :2] + boxes[:, 2:]) / 2 - 0.5
+    u = (c[:, 0] - K[:, 0, 2]) / K[:, 0, 0]
+    v = (c[:, 1] - K[:, 1, 2]) / K[:, 1, 1]
+    return torch.stack([u, v, torch.ones_like(u)], -1)
+
+
+@torch.no_grad()
+def top_down(
+    xyz: Tensor,
+    heights: Tensor,
+    tables: Tables,
+    owner: Tensor,
+    centres: Tensor,
+    angles: Tensor,
+    side: float,
+    size: int,
+) -> Tensor:
+    """Orthographic height maps (N, 1, size, size) of `side` metres about each table point
+    `centres` (N, 3) of image `owner`, turned by `angles` (N,) about the table's normal: cell
+    (row i, column j) holds the highest point above table offset Rz(angle) (x_j, y_i). Every
+    pixel of the image is dropped into its cell; a cell no pixel reached (between sparse pixels)
+    takes its neighbours' highest, then the table's 0. Heights are in the input's units
+    (`heights` as given)."""
+    n = len(owner)
+    frames = tables.frames[owner]  # (N, 3, 3) camera_from_table
+    p = xyz[owner].flatten(1, 2) - centres[:, None]  # (N, hw, 3)
+    local = p @ frames[..., :2]  # (N, hw, 2) table x, y
+    cos, sin = angles.cos()[:, None], angles.sin()[:, None]
+    x = cos * local[..., 0] + sin * local[..., 1]  # the offset turned by -angle
+    y = -sin * local[..., 0] + cos * local[..., 1]
+    col = ((x / side + 0.5) * size).floor()
+    row = ((y / side + 0.5) * size).floor()
+    inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
+    cell = (row * size + col).clamp(0, size * size - 1).long()
+    value = torch.where(inside, heights[owner].flatten(1), torch.full_like(x, -math.inf))
+    grid = torch.full((n, size * size), -math.inf, device=xyz.device, dtype=xyz.dtype)
+    grid.scatter_reduce_(1, cell, value, reduce="amax")
+    grid = grid.view(n, 1, size, size)
+    filled = F.max_pool2d(grid, 3, 1, 1)
+    grid = torch.where(grid.isinf(), filled, grid)
+    return torch.where(grid.isinf(), torch.zeros_like(grid), grid)

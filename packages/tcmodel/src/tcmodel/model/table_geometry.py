@@ -1,0 +1,230 @@
+"""The geometry branch in the table frame: each object's pose from a top-down height map of it.
+
+For each candidate part and the tool: the image's table is fitted from its depth (`table.py`), a
+height map of `table_part` (`table_tool`) metres a side is made about where the box centre's ray
+meets the table, and a small CNN that keeps the layout reads it and answers, in the crop's frame
+(`poses.py`): which face is down and which end is which (12 classes), the heading modulo a half
+turn, a small tilt, and for a part its attach point (a 3-vector in the crop frame, one per
+class: which end is the cut decides where it is). The answer is the top class's; rotations go
+back to the camera frame through the fitted table, attach points are projected with K.
+
+While training, every crop is turned by a random angle about the table's normal; the targets
+are turned with it, which in the table frame is exact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ..config import ModelConfig
+from .geometry import CROP, CropNet, ObjectGeometry
+from .poses import CLASSES, ENDS, axis_angle, compose, decompose, end_of, yaw_of
+from .rotations import rot_z
+from .table import Views, box_rays, fit_tables, points, top_down
+
+# metres: each crop also goes in as "higher than this" masks, one channel a level. Normalisation
+# layers take out a crop's overall scale, and with it how tall a part is, which is what tells the
+# face it lies on (a 2.5 x 2 cm handle on its side or on its back)
+HEIGHT_LEVELS = (0.005, 0.01, 0.015, 0.02, 0.03, 0.04, 0.06)
+WIDTHS = {"logits": CLASSES * ENDS, "doubled": CLASSES * 2, "tilt": CLASSES * 2}
+ATTACH = CLASSES * ENDS * 3
+
+
+@dataclass
+class Poses:
+    """One kind of object's raw answers, in each crop's frame, and what maps them back."""
+
+    logits: Tensor  # (N, 6, 2) face down x end
+    doubled: Tensor  # (N, 6, 2) (cos 2 yaw, sin 2 yaw) per face
+    tilt: Tensor  # (N, 6, 2) the up axis's table-plane components per face
+    attach: Tensor | None  # (N, 6, 2, 3) attach point in units of `side`, heading-aligned
+    frames: Tensor  # (N, 3, 3) camera_from_crop: the fitted table's axes turned by the crop's angle
+    centres: Tensor  # (N, 3) camera frame, metres: where each crop is centred on the table
+    K: Tensor  # (N, 3, 3) of each object's image
+    side: float  # metres
+
+    def answer(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The top class's (N, 3, 3) camera-frame rotations, and that class (face, end) and
+        heading (radians, crop frame)."""
+        flat = self.logits.flatten(1).argmax(-1)
+        face, end = flat // ENDS, flat % ENDS
+        rows = torch.arange(len(flat), device=flat.device)
+        yaw = yaw_of(axis_angle(self.doubled[rows, face]), end)
+        return self.frames @ compose(face, yaw, self.tilt[rows, face]), face, end, yaw
+
+    def points(self, face: Tensor, end: Tensor, yaw: Tensor) -> Tensor:
+        """(N, 3) camera-frame attach points of the given classes and headings."""
+        assert self.attach is not None
+        rows = torch.arange(len(face), device=face.device)
+        local = (rot_z(yaw) @ self.attach[rows, face, end][..., None])[..., 0] * self.side
+        return self.centres + (self.frames @ local[..., None])[..., 0]
+
+
+def project(xyz: Tensor, K: Tensor) -> Tensor:
+    """(N, 3) camera-frame points, (N, 3, 3) K -> (N, 2) pixels."""
+    z = xyz[:, 2].clamp(min=1e-3)
+    return torch.stack(
+        [K[:, 0, 0] * xyz[:, 0] / z + K[:, 0, 2], K[:, 1, 1] * xyz[:, 1] / z + K[:, 1, 2]], -1
+    )
+
+
+class TableGeometry(nn.Module):
+    """Top-down height maps of the parts and the tool -> `ObjectGeometry` (`assemble` makes the
+    pairs' outputs, as for the image-plane branch)."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.depth_scale = cfg.depth_scale
+        self.part_side, self.tool_side = cfg.table_part, cfg.table_tool
+        pose = sum(WIDTHS.values())
+        channels = 1 + len(HEIGHT_LEVELS)
+        self.part_net = CropNet(pose + ATTACH, cfg.norm, channels=channels)
+        self.tool_net = CropNet(pose, cfg.norm, channels=channels)
+        self.register_buffer(
+            "levels", torch.tensor(HEIGHT_LEVELS) / cfg.depth_scale, persistent=False
+        )
+        for net in (self.part_net, self.tool_net):
+            with torch.no_grad():  # start at even odds, no tilt, attach at the centre
+                net.mlp[-1].weight.mul_(0.01)
+                net.mlp[-1].bias.zero_()
+
+    def read(
+        self,
+        net: CropNet,
+        images: Tensor,
+        K: Tensor,
+        table: Tensor,
+        boxes: list[Tensor],
+        side: float,
+        attach: bool,
+    ) -> Poses:
+        xyz = points(images, K, table, self.depth_scale)
+        tables = fit_tables(xyz)
+        heights = tables.heights(xyz) / self.depth_scale
+        owner = torch.cat(
+            [torch.full((len(b),), k, dtype=torch.long, device=images.device) for k, b in enumerate(boxes)]
+        )
+        centres = tables.under(box_rays(torch.cat(boxes), K[owner]), owner)
+        angles = torch.zeros(len(owner), device=images.device, dtype=images.dtype)
+        if self.training:
+            angles = torch.rand_like(angles) * (2 * math.pi)
+        maps = top_down(xyz, heights, tables, owner, centres, angles, side, CROP)
+        out = net(torch.cat([maps, (maps > self.levels.view(1, -1, 1, 1)).to(maps)], 1))
+        n = len(out)
+        widths = list(WIDTHS.values()) + ([ATTACH] if attach else [])
+        logits, doubled, tilt, *rest = out.split(widths, -1)
+        return Poses(
+            logits.view(n, CLASSES, ENDS),
+            doubled.view(n, CLASSES, 2),
+            tilt.view(n, CLASSES, 2),
+            rest[0].view(n, CLASSES, ENDS, 3) if attach else None,
+            tables.frames[owner] @ rot_z(angles),
+            centres,
+            K[owner],
+            side,
+        )
+
+    def forward(
+        self,
+        tool_images: Tensor,
+        part_images: Tensor,
+        tool_boxes: list[Tensor],
+        part_boxes: list[Tensor],
+        views: Views | None,
+    ) -> ObjectGeometry:
+        if views is None:
+            raise ValueError(
+                "the table-frame geometry branch needs the camera (views): "
+                "pass the sample's camera to predict()"
+            )
+        parts = self.read(
+            self.part_net,
+            part_images,
+            views.parts_K,
+            views.parts_table,
+            part_boxes,
+            self.part_side,
+            True,
+        )
+        tool = self.read(
+            self.tool_net, tool_images, views.tool_K, views.tool_table, tool_boxes, self.tool_side, False
+        )
+        part_rotations, face, end, yaw = parts.answer()
+        uv = project(parts.points(face, end, yaw), parts.K)
+        side_px = parts.K[:, 0, 0] * parts.side / parts.centres[:, 2].clamp(min=1e-3)
+        return ObjectGeometry(
+            part_rotations,
+            uv,
+            side_px,
+            tool.answer()[0],
+            part_poses=parts,
+            tool_poses=tool,
+        )
+
+
+def pose_costs(poses: Poses, labels: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """(N, E, 3, 3) camera-frame label rotations -> per (object, label) the rotation cost
+    (class cross-entropy + heading L1 + tilt L1), the label's (face, end) classes and its
+    heading in the crop frame."""
+    t = poses.frames.transpose(-1, -2)[:, None] @ labels
+    face, yaw, tilt = decompose(t)
+    rows = torch.arange(len(t), device=t.device)[:, None]
+    doubled = poses.doubled[rows, face]  # (N, E, 2)
+    end = end_of(yaw, axis_angle(doubled.detach()))
+    log_p = F.log_softmax(poses.logits.flatten(1), -1)  # (N, 12)
+    ce = -log_p.gather(1, face * ENDS + end)
+    heading = (doubled - torch.stack([(2 * yaw).cos(), (2 * yaw).sin()], -1)).abs().mean(-1)
+    tilt_cost = (poses.tilt[rows, face] - tilt).abs().mean(-1)
+    return ce + heading + tilt_cost, face, end, yaw
+
+
+def table_losses(
+    objects: ObjectGeometry,
+    obj_q_matrices: Tensor,
+    obj_xyz: Tensor,
+    obj_valid: Tensor,
+    tool_labels: Tensor,
+    tool_valid: Tensor,
+    attach_weight: float,
+) -> tuple[Tensor, Tensor]:
+    """(attach, rotation) losses of the table-frame branch, each object at its nearest
+    equivalent label (rotation and attach point jointly).
+
+    obj_q_matrices (N, E, 3, 3), obj_xyz (N, E, 3), obj_valid (N, E): every part's equivalents,
+    camera frame; tool_labels (B, G, 3, 3), tool_valid (B, G): the tool's."""
+    parts, tool = objects.part_poses, objects.tool_poses
+    if parts is None or tool is None or parts.attach is None:
+        raise ValueError("table_losses needs the table-frame branch's answers")
+    tool_cost, *_ = pose_costs(tool, tool_labels)
+    tool_loss = tool_cost.masked_fill(~tool_valid, torch.inf).min(-1).values.mean()
+    has = obj_valid.any(-1)
+    if not bool(has.any()):  # no part with a label: keep the part outputs in the graph for DDP
+        zero = (parts.logits.sum() + parts.doubled.sum() + parts.tilt.sum()) * 0.0
+        return zero + parts.attach.sum() * 0.0, tool_loss + zero
+    sub = Poses(
+        parts.logits[has],
+        parts.doubled[has],
+        parts.tilt[has],
+        parts.attach[has],
+        parts.frames[has],
+        parts.centres[has],
+        parts.K[has],
+        parts.side,
+    )
+    rot_cost, face, end, yaw = pose_costs(sub, obj_q_matrices[has])
+    assert sub.attach is not None
+    offset = (obj_xyz[has] - sub.centres[:, None])[..., None]  # (n, E, 3, 1) camera frame
+    # in the crop frame turned by the label's heading: the same for a part at any heading
+    aligned = (rot_z(yaw).transpose(-1, -2) @ sub.frames.transpose(-1, -2)[:, None] @ offset)
+    local = aligned[..., 0] / sub.side
+    rows = torch.arange(len(face), device=face.device)[:, None]
+    attach_cost = (sub.attach[rows, face, end] - local).abs().mean(-1)
+    with torch.no_grad():
+        pick = (rot_cost + attach_weight * attach_cost).masked_fill(~obj_valid[has], torch.inf).argmin(-1)
+    rows = rows[:, 0]
+    return attach_cost[rows, pick].mean(), rot_cost[rows, pick].mean() + tool_loss

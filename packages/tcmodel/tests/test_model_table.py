@@ -1,0 +1,214 @@
+"""The table-frame geometry branch (model/table.py, poses.py, table_geometry.py): the table is
+found in the depth, the top-down crops are metric and turn as they should, a pose splits into
+face, heading, end and tilt and back, answers equal to the labels give the labels back through
+the whole chain, and the branch learns a few samples' parts."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+from tcgen import GeneratorConfig
+from tcgen.generate import generate_sample
+from tcmodel.config import model_config
+from tcmodel.data import collate, encode
+from tcmodel.model.losses import Criterion, pad_cat
+from tcmodel.model.poses import (
+    REST,
+    axis_angle,
+    compose,
+    decompose,
+    end_of,
+    yaw_of,
+)
+from tcmodel.model.rotations import quaternion_to_matrix, rot_z
+from tcmodel.model.table import Tables, box_rays, fit_tables, points, top_down
+from tcmodel.model.table_geometry import TableGeometry, pose_costs, project
+from tcmodel.model.tcgrcnn import GEOMETRY_WEIGHTS
+
+CONFIG = GeneratorConfig(resolution=(160, 120))
+K = torch.tensor([[200.0, 0.0, 127.5], [0.0, 200.0, 95.5], [0.0, 0.0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def batch():
+    cfg = model_config("tc-grcnn-sr", "tiny", geometry="table")
+    samples = [generate_sample(CONFIG, 13, i) for i in range(4)]
+    return cfg, collate([encode(s, cfg.input_size, cfg.depth_scale) for s in samples])
+
+
+def test_poses_split_and_compose_back():
+    r = torch.tensor(Rotation.random(500, random_state=1).as_matrix(), dtype=torch.float64)
+    face, yaw, tilt = decompose(r)
+    torch.testing.assert_close(compose(face, yaw, tilt), r)
+    assert set(face.tolist()) == set(range(6))
+    assert float(tilt.norm(dim=-1).max()) <= math.sqrt(2 / 3) + 1e-9  # the most-up axis
+    for c in range(6):  # Rest[c] lifts axis c: lying on that face, no heading, no tilt
+        f, y, t = decompose(REST[c].double())
+        assert int(f) == c and abs(float(y)) < 1e-9 and float(t.norm()) < 1e-9
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 89.0, 91.0, 179.0, -179.0, -91.0])
+def test_the_end_is_read_against_the_predicted_axis(yaw_deg):
+    """Across the half-turn wrap (the axis angle jumps from +90 to -90 degrees), heading modulo
+    180 plus the end taken against that same axis still gives the heading back."""
+    yaw = torch.tensor(math.radians(yaw_deg))
+    axis = axis_angle(torch.stack([(2 * yaw).cos(), (2 * yaw).sin()]))
+    back = yaw_of(axis, end_of(yaw, axis))
+    assert math.isclose(math.cos(float(back - yaw)), 1.0, abs_tol=1e-9)
+
+
+def plane_image(tilt_deg: float, block: tuple[slice, slice] | None = None) -> tuple:
+    """A (1, 1, 192, 256) prepared image of a table 0.8 m away tilted about the camera's x axis,
+    with an optional 2 cm tall block, and its (B,) table depth."""
+    v, u = torch.meshgrid(torch.arange(192.0), torch.arange(256.0), indexing="ij")
+    a = math.radians(tilt_deg)
+    n = torch.tensor([0.0, math.sin(a), -math.cos(a)])  # towards the camera
+    rays = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1)
+    depth = 0.8 * (-n[2]) / -(rays @ n)  # plane through (0, 0, 0.8)
+    if block is not None:
+        depth[block] -= 0.02 / float(-n[2]) * 1.0
+    table = depth.median()
+    return ((table - depth) / 0.05)[None, None], table[None], n
+
+
+def test_the_table_is_found_under_a_tilted_camera():
+    image, table, n = plane_image(25.0, (slice(80, 110), slice(100, 160)))
+    xyz = points(image, K[None], table, 0.05)
+    tables = fit_tables(xyz)
+    assert float((tables.normal[0] * n).sum()) > math.cos(math.radians(0.5))
+    heights = tables.heights(xyz)[0]
+    assert float(heights[:40].abs().max()) < 1e-3  # the bare table
+    assert float(heights[90, 130]) == pytest.approx(0.02, abs=2e-3)
+    frames = tables.frames[0]
+    torch.testing.assert_close(frames.T @ frames, torch.eye(3), atol=1e-5, rtol=0)
+    assert float(torch.linalg.det(frames)) == pytest.approx(1.0, abs=1e-5)
+
+
+def flat_table(image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, Tables]:
+    table = torch.tensor([0.8])
+    xyz = points(image, K[None], table, 0.05)
+    return xyz, table, fit_tables(xyz)
+
+
+@pytest.mark.parametrize("angle", [0.0, math.pi / 2, 0.7, -2.5])
+def test_a_top_down_crop_is_metric_and_turns_the_scene_back(angle):
+    """A 4 cm x 2 cm block 6 cm right of the crop centre (a camera looking straight down, 0.8 m
+    away): in the crop it covers about its area in cells, and its centre lies at the offset
+    turned by -angle."""
+    image = torch.zeros(1, 1, 192, 256)
+    px = 200 / 0.8  # pixels per metre at the table
+    u0, v0 = 127.5 + 0.06 * px, 95.5
+    us = slice(round(u0 - 0.02 * px), round(u0 + 0.02 * px))
+    vs = slice(round(v0 - 0.01 * px), round(v0 + 0.01 * px))
+    image[0, 0, vs, us] = 0.4  # 2 cm tall
+    xyz, _, tables = flat_table(image)
+    heights = tables.heights(xyz) / 0.05
+    centre = tables.under(box_rays(torch.tensor([[118.0, 86.0, 138.0, 106.0]]), K[None]), torch.tensor([0]))
+    side, size = 0.24, 48
+    crop = top_down(
+        xyz, heights, tables, torch.tensor([0]), centre, torch.tensor([angle]), side, size
+    )[0, 0]
+    cells = crop > 0.2
+    cell_area = (side / size) ** 2
+    assert float(cells.sum()) * cell_area == pytest.approx(0.04 * 0.02, rel=0.35)
+    rows, cols = torch.nonzero(cells, as_tuple=True)
+    seen = torch.stack([(cols.float().mean() + 0.5) / size - 0.5, (rows.float().mean() + 0.5) / size - 0.5]) * side
+    # the table frame's x is the camera's x; its y is z x x, the camera's -y seen from above
+    offset = (tables.frames[0].T @ torch.tensor([0.06, 0.0, 0.0]))[:2]
+    c, s = math.cos(angle), math.sin(angle)
+    expected = torch.tensor([c * offset[0] + s * offset[1], -s * offset[0] + c * offset[1]])
+    torch.testing.assert_close(seen, expected, atol=0.01, rtol=0)
+
+
+def test_answers_equal_to_the_labels_give_the_labels_back(batch):
+    """Filling the branch's answers from the labels' own face, heading, end, tilt and attach
+    point (in each crop's turned frame) returns each part's camera-frame rotation and attach
+    pixel: the table fit, the frames, the turns and the projection agree with the labels."""
+    cfg, b = batch
+    branch = TableGeometry(cfg).train()  # turned crops
+    out = branch(
+        b.tool, b.parts, [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets],
+        b.views,
+    )
+    p = out.part_poses
+    obj = lambda k, v: pad_cat([t[k] for t in b.targets], 1, v)[:, 0]  # noqa: E731
+    valid = obj("obj_valid", False)
+    labels = quaternion_to_matrix(obj("obj_q", 0.0))
+    face, yaw, tilt = decompose(p.frames.transpose(-1, -2) @ labels)
+    n = len(face)
+    rows = torch.arange(n)
+    p.doubled = torch.zeros(n, 6, 2)
+    p.doubled[rows, face] = torch.stack([(2 * yaw).cos(), (2 * yaw).sin()], -1)
+    end = end_of(yaw, axis_angle(p.doubled[rows, face]))
+    p.logits = torch.zeros(n, 6, 2)
+    p.logits[rows, face, end] = 10.0
+    p.tilt = torch.zeros(n, 6, 2)
+    p.tilt[rows, face] = tilt
+    offset = (obj("obj_xyz", 0.0) - p.centres)[..., None]
+    local = (rot_z(yaw).transpose(-1, -2) @ p.frames.transpose(-1, -2) @ offset)[..., 0]
+    p.attach = torch.zeros(n, 6, 2, 3)
+    p.attach[rows, face, end] = local / p.side
+    r, f, e, y = p.answer()
+    assert int(valid.sum()) >= 4
+    torch.testing.assert_close(r[valid], labels[valid], atol=1e-4, rtol=0)
+    uv = project(p.points(f, e, y), p.K)
+    torch.testing.assert_close(uv[valid], obj("obj_uv", 0.0)[valid], atol=1e-2, rtol=0)
+    # and the cost of that answer is its classes' cross-entropy alone, at any of its equivalents
+    cost, *_ = pose_costs(p, labels[:, None])
+    assert float(cost[valid].max()) < 1e-3
+
+
+def test_a_symmetric_twin_costs_what_the_label_costs(batch):
+    """A part's label and the label turned by a half turn about the part's own up axis (a twin
+    for a part with that symmetry) cost the same when each is the prediction."""
+    cfg, b = batch
+    branch = TableGeometry(cfg).eval()
+    out = branch(
+        b.tool, b.parts, [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets],
+        b.views,
+    )
+    p = out.part_poses
+    labels = torch.tensor(Rotation.random(len(p.logits), random_state=2).as_matrix(), dtype=torch.float32)
+    half = torch.tensor(Rotation.from_rotvec([0, 0, math.pi]).as_matrix(), dtype=torch.float32)
+    twins = p.frames @ half @ p.frames.transpose(-1, -2) @ labels  # turned about the table's z
+    both = torch.stack([labels, twins], 1)
+    cost, face, *_ = pose_costs(p, both)
+    assert bool((face[:, 0] == face[:, 1]).all())  # a turn about the table's normal keeps the face
+    # at the start every answer is near even odds, so the costs are near each other
+    torch.testing.assert_close(cost[:, 0], cost[:, 1], atol=0.1, rtol=0)
+
+
+def test_the_branch_learns_the_parts_of_a_few_samples(batch):
+    """Trained alone on four samples' ground-truth boxes (turned crops), the branch gets their
+    parts' rotations to a small error (symmetry-forgiving) and attach points to a few pixels."""
+    torch.manual_seed(0)
+    cfg, b = batch
+    branch = TableGeometry(cfg)
+    criterion = Criterion(**GEOMETRY_WEIGHTS)
+    tool_boxes = [t["tool_box"] for t in b.targets]
+    part_boxes = [t["part_boxes"] for t in b.targets]
+    opt = torch.optim.AdamW(branch.parameters(), lr=2e-3)
+    for _ in range(250):
+        attach, rotation = criterion.object_losses(
+            branch(b.tool, b.parts, tool_boxes, part_boxes, b.views), b.targets
+        )
+        opt.zero_grad()
+        (4 * attach + rotation).backward()
+        opt.step()
+    branch.eval()
+    with torch.no_grad():
+        out = branch(b.tool, b.parts, tool_boxes, part_boxes, b.views)
+    valid = pad_cat([t["obj_valid"] for t in b.targets], 1, False)
+    has = valid.any(-1)
+    labels = quaternion_to_matrix(pad_cat([t["obj_q"] for t in b.targets], 1, 0.0))[has]
+    r = out.part_rotations[has]
+    cos = ((r[:, None].transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~valid[has], 180.0)
+    errors, nearest = deg.min(-1)
+    assert float(errors.median()) < 10.0, errors
+    uv = pad_cat([t["obj_uv"] for t in b.targets], 1, 0.0)[has][torch.arange(len(nearest)), nearest]
+    assert float((out.part_uv[has] - uv).norm(dim=-1).median()) < 3.0
