@@ -7,7 +7,7 @@ import math
 
 import pytest
 import torch
-from tcmodel.config import VARIANTS, model_config
+from tcmodel.config import VARIANTS, ConfigError, ModelConfig, model_config
 from tcmodel.data import collate, encode
 from tcmodel.model import TCGRCNN
 from tcmodel.model.ggnn import GGNN, NoRelation
@@ -94,14 +94,56 @@ def test_square_rois_have_the_papers_sides_scaled():
     assert torch.equal(orig, box)
 
 
+@pytest.mark.parametrize("preset", ["tiny", "small"])
+def test_fpn_levels_and_their_anchors(preset):
+    """Strides 4, 8, 16 for the RPN and the box stage, one anchor size per level (fitted at 640
+    px width, scaled), each box pooled from the level of the anchor size nearest its own."""
+    cfg = model_config("tc-grcnn-sr", preset)
+    model = TCGRCNN(cfg).eval()
+    w, h = cfg.input_size
+    levels = model.pyramid(model.trunk(torch.zeros(2, 1, h, w)))
+    assert [tuple(v.shape[-2:]) for v in levels.values()] == [(h // s, w // s) for s in (4, 8, 16)]
+    assert all(v.shape[1] == cfg.fpn_channels for v in levels.values())
+    sizes = [max(2.0, a * cfg.scale) for a in cfg.anchor_sizes]
+    assert model.rpn.anchor_generator.sizes == tuple((a,) for a in sizes)
+    assert model.rpn.anchor_generator.num_anchors_per_location() == [5, 5, 5]
+    pool = model.box_head.box_roi_pool
+    centre = torch.tensor([w / 2, h / 2])
+    boxes = torch.cat([torch.cat([centre - a / 2, centre + a / 2])[None] for a in sizes])
+    with torch.no_grad():
+        pool(levels, [boxes, boxes], [(h, w)] * 2)  # sets its level mapper
+    assert pool.map_levels([boxes]).tolist() == [0, 1, 2]
+    assert model.rois.spatial_scale == 1 / 8  # the pair branch reads the stride-8 level
+
+
+def test_a_config_from_before_the_fpn_builds_the_single_level_model():
+    """Checkpoints without `features` (the shipped one) are single-level: layer3 for all."""
+    old = model_config("tc-grcnn-sr", "small").to_dict()
+    del old["features"], old["fpn_channels"]
+    old["anchor_sizes"] = [32.0, 64.0, 128.0, 256.0]
+    cfg = ModelConfig.from_dict(old)
+    assert cfg.features == "single"
+    model = TCGRCNN(cfg)
+    assert model.pyramid.fpn is None and model.rois.spatial_scale == 1 / 16
+    assert model.rpn.anchor_generator.num_anchors_per_location() == [20]
+    assert not any(k.startswith("pyramid.") for k in model.state_dict())
+    with pytest.raises(ConfigError, match="one anchor size per level"):
+        model_config("tc-grcnn-sr", "small", anchor_sizes=(32.0, 64.0, 128.0, 256.0))
+    with pytest.raises(ConfigError, match="unknown features 'fp'"):
+        model_config("tc-grcnn-sr", "small", features="fp")
+
+
 def test_paper_preset_is_resnet101_with_a_depth_stem():
     cfg = model_config("tc-grcnn-sr", "paper")
     assert cfg.input_size == (640, 480)
     model = TCGRCNN(cfg)
     assert model.trunk.stem[0].in_channels == 1
-    assert model.trunk.out_channels == 1024 and model.trunk.stride == 16
+    assert model.trunk.level_channels == [256, 512, 1024] and model.trunk.strides == [4, 8, 16]
     assert len(model.trunk.layer3) == 23  # ResNet-101's layer3
-    assert model.pair_features.layer4.layer4[0].conv1.in_channels == 3 * 1024
+    # the FPN on layer1..3 as torchvision's resnet_fpn_backbone (256 channels); the pair branch
+    # reads its stride-8 level
+    assert model.pyramid.out_channels == 256 and model.rois.spatial_scale == 1 / 8
+    assert model.pair_features.layer4.layer4[0].conv1.in_channels == 3 * 256
     assert model.rois.part_side == 200 and model.rois.tool_side == 300
     model.eval()
     with torch.no_grad():  # a forward at a quarter of the size, to keep the test quick

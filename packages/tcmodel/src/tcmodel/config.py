@@ -25,6 +25,7 @@ PAPER_NAMES = {
     "tc-grcnn-sr": "TC-GRCNN(SR)",
 }
 REFERENCE_WIDTH = 640  # the paper's SR sides and anchor sizes are given at 640x480
+FPN_LEVELS = 3  # the trunk's layer1..3
 
 
 class ConfigError(ValueError):
@@ -42,14 +43,20 @@ class ModelConfig:
     widths: tuple[int, int, int, int] = (16, 32, 64, 128)  # mini only: planes of layer1..4
     blocks: tuple[int, int, int, int] = (1, 1, 1, 1)  # mini only: blocks of layer1..4
     stem_width: int = 16  # mini only
-    layer3_stride: int = 2  # 1 keeps the trunk at stride 8 for tiny inputs
+    layer3_stride: int = 2  # 1 kept single-level tiny models at stride 8
     norm: str = "group"  # "group" (batch-size independent, trains from scratch) or "batch"
     # SR RoI sides at 640 px width, scaled with the input width (the paper: 200 parts, 300 tool)
     sr_part: float = 200.0
     sr_tool: float = 300.0
     roi_size: int = 7
-    # RPN: anchor sizes at 640 px width (scaled like the SR sides); wide ratios for long thin parts
-    anchor_sizes: tuple[float, ...] = (32.0, 64.0, 128.0, 256.0)
+    # "fpn": a FeaturePyramidNetwork on layer1..3 (strides 4, 8, 16) for the RPN and the box
+    # stage; "single": layer3 alone (checkpoints from before the FPN)
+    features: str = "fpn"
+    fpn_channels: int = 64
+    # RPN: anchor sizes at 640 px width (scaled like the SR sides), one per FPN level (or all on
+    # the single level), fitted to the framed data's boxes (docs/model.md); wide ratios for long
+    # thin parts
+    anchor_sizes: tuple[float, ...] = (60.0, 120.0, 240.0)
     aspect_ratios: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
     rpn_pre_nms: tuple[int, int] = (1000, 500)  # (training, testing)
     rpn_post_nms: tuple[int, int] = (200, 100)
@@ -92,6 +99,13 @@ class ModelConfig:
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
         if self.geometry not in ("crop", "heads"):
             raise ConfigError(f"unknown geometry {self.geometry!r}; one of crop, heads")
+        if self.features not in ("fpn", "single"):
+            raise ConfigError(f"unknown features {self.features!r}; one of fpn, single")
+        if self.features == "fpn" and len(self.anchor_sizes) != FPN_LEVELS:
+            raise ConfigError(
+                f"features 'fpn' needs one anchor size per level ({FPN_LEVELS}); "
+                f"got {len(self.anchor_sizes)}: {list(self.anchor_sizes)}"
+            )
         if self.max_parts < 2:
             raise ConfigError("max_parts must be at least 2: a pair needs two parts")
 
@@ -123,6 +137,7 @@ class ModelConfig:
             raise ConfigError(f"unknown model config keys: {', '.join(unknown)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         kw.setdefault("geometry", "heads")  # checkpoints written before the geometry branch
+        kw.setdefault("features", "single")  # and before the FPN
         return cls(**kw)
 
 
@@ -132,6 +147,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "input_size": (640, 480),
         "backbone": "resnet101",
         "hidden": 1024,
+        "fpn_channels": 256,  # torchvision's resnet_fpn_backbone
         "box_hidden": 1024,
         "box_batch_per_image": 256,
         "rpn_pre_nms": (2000, 1000),
@@ -156,7 +172,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "stem_width": 16,
         "widths": (16, 24, 48, 64),
         "blocks": (1, 1, 1, 1),
-        "layer3_stride": 1,
+        "fpn_channels": 48,
         "hidden": 64,
         "box_hidden": 128,
         "box_batch_per_image": 64,

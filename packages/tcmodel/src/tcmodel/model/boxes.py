@@ -8,6 +8,8 @@ at IoU 0.5, is what tells them apart (the paper's TC-RCNN is "a simple transfer 
 
 from __future__ import annotations
 
+import math
+
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.models.detection.roi_heads import RoIHeads
 from torchvision.ops import MultiScaleRoIAlign
@@ -15,8 +17,19 @@ from torchvision.ops import MultiScaleRoIAlign
 from ..config import ModelConfig
 
 
-def build_box_head(cfg: ModelConfig, in_channels: int) -> RoIHeads:
-    pool = MultiScaleRoIAlign(featmap_names=["0"], output_size=cfg.roi_size, sampling_ratio=2)
+def build_box_head(cfg: ModelConfig, in_channels: int, strides: list[int]) -> RoIHeads:
+    """The box stage over feature maps of `strides` ("0", "1", ...). A box is pooled from the
+    level whose anchor size is nearest its own (in log): torchvision's default mapping is for
+    objects of 224 px at its 800 px inputs and would send all of ours to the finest level."""
+    names = [str(k) for k in range(len(strides))]
+    top = max(2.0, cfg.anchor_sizes[-1] * cfg.scale)  # the coarsest level's anchor size
+    pool = MultiScaleRoIAlign(
+        featmap_names=names,
+        output_size=cfg.roi_size,
+        sampling_ratio=2,
+        canonical_scale=max(1, round(top / math.sqrt(2))),
+        canonical_level=round(math.log2(strides[-1])),
+    )
     head = TwoMLPHead(in_channels * cfg.roi_size**2, cfg.box_hidden)
     return RoIHeads(
         pool,

@@ -46,9 +46,12 @@ class ScoredRPN(RegionProposalNetwork):
 
 
 def build_rpn(cfg: ModelConfig, in_channels: int) -> ScoredRPN:
-    """Anchors at the config's scale; ratios 1:4 to 4:1 because handles and blades are long."""
+    """Anchors at the config's scale, one size per FPN level (as torchvision's Faster R-CNN) or
+    all sizes on the single level; ratios 1:4 to 4:1 because handles and blades are long."""
     sizes = tuple(max(2.0, s * cfg.scale) for s in cfg.anchor_sizes)
-    anchors = AnchorGenerator(sizes=(sizes,), aspect_ratios=(tuple(cfg.aspect_ratios),))
+    per_level = tuple((s,) for s in sizes) if cfg.features == "fpn" else (sizes,)
+    ratios = (tuple(cfg.aspect_ratios),) * len(per_level)
+    anchors = AnchorGenerator(sizes=per_level, aspect_ratios=ratios)
     head = RPNHead(in_channels, anchors.num_anchors_per_location()[0])
     return ScoredRPN(
         anchors,

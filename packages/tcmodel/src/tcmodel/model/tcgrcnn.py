@@ -15,6 +15,7 @@ from .heads import Heads
 from .losses import Criterion
 from .output import TCOutput
 from .pairs import PairFeatures, enumerate_pairs, segment_log_softmax
+from .pyramid import Pyramid
 from .rois import RoIs
 from .rpn import build_rpn, image_list
 from .targets import false_parts, jitter_boxes, with_false_parts
@@ -28,23 +29,25 @@ GEOMETRY_WEIGHTS = {"attach": 4.0, "quaternion": 1.0}
 class TCGRCNN(nn.Module):
     """Tool depth + parts depth -> boxes, ranked pairs, attach points and rotations.
 
-    The stages are the paper's Fig. 3, each a module: `trunk`, `rpn`, `box_head` (Faster
-    R-CNN's box stage), `detector`, `rois`, `pair_features`, `relation` (GGNN, or none for
-    TC-RCNN) and `heads`; `criterion` computes the pair branch's losses. The four variants differ
-    only in `rois` (square or original) and `relation`. With `cfg.geometry == "crop"` the
-    `geometry` branch (a CNN on each object's depth crop) gives the rotations and attach points,
-    else the heads do.
+    The stages are the paper's Fig. 3, each a module: `trunk`, `pyramid` (the FPN), `rpn`,
+    `box_head` (Faster R-CNN's box stage), `detector`, `rois`, `pair_features`, `relation`
+    (GGNN, or none for TC-RCNN) and `heads`; `criterion` computes the pair branch's losses. The
+    four variants differ only in `rois` (square or original) and `relation`. With
+    `cfg.geometry == "crop"` the `geometry` branch (a CNN on each object's depth crop) gives the
+    rotations and attach points, else the heads do.
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
         self.cfg = cfg
         self.trunk = Trunk(cfg)
-        self.rpn = build_rpn(cfg, self.trunk.out_channels)
-        self.box_head = build_box_head(cfg, self.trunk.out_channels)
+        self.pyramid = Pyramid(cfg, self.trunk)
+        channels = self.pyramid.out_channels
+        self.rpn = build_rpn(cfg, channels)
+        self.box_head = build_box_head(cfg, channels, self.pyramid.strides)
         self.detector = Detector(cfg)
-        self.rois = RoIs(cfg, self.trunk.stride)
-        self.pair_features = PairFeatures(cfg, self.trunk.out_channels)
+        self.rois = RoIs(cfg, self.pyramid.pair_stride)
+        self.pair_features = PairFeatures(cfg, channels)
         self.relation = build_relation(cfg, self.pair_features.out_features)
         self.heads = Heads(self.relation.out_features, geometry=cfg.geometry == "heads")
         self.geometry = GeometryBranch(cfg) if cfg.geometry == "crop" else None
@@ -80,13 +83,14 @@ class TCGRCNN(nn.Module):
         those and no box is detected (geometry judged apart from detection: --gt-boxes)."""
         if targets is not None and boxes is not None:
             raise ValueError("give targets (training) or boxes (--gt-boxes), not both")
-        features = self.trunk(torch.cat([tool, parts]))
+        levels = self.pyramid(self.trunk(torch.cat([tool, parts])))
+        features = levels[self.pyramid.pair_level]
         if boxes is not None:
             return self.pair_branch(
                 tool, parts, features, list(boxes[0]), list(boxes[1]), None, None
             )
         tool_boxes, tool_scores, part_boxes, part_scores, targets, losses = self.detect(
-            tool, parts, features, targets
+            tool, parts, levels, targets
         )
         result = self.pair_branch(
             tool, parts, features, tool_boxes, part_boxes, tool_scores, part_scores
@@ -99,7 +103,7 @@ class TCGRCNN(nn.Module):
         self,
         tool: Tensor,
         parts: Tensor,
-        features: Tensor,
+        levels: dict[str, Tensor],
         targets: list[dict[str, Tensor]] | None,
     ) -> tuple[
         list[Tensor],
@@ -120,9 +124,9 @@ class TCGRCNN(nn.Module):
                 {"boxes": b, "labels": b.new_ones(len(b), dtype=torch.int64)} for b in box_targets
             ]
         images = image_list(torch.cat([tool, parts]))
-        proposals, objectness, losses = self.rpn(images, {"0": features}, box_targets)
+        proposals, objectness, losses = self.rpn(images, levels, box_targets)
         detections, box_losses = self.box_head(
-            {"0": features},
+            levels,
             proposals,
             images.image_sizes,
             box_targets if self.training else None,
@@ -153,8 +157,9 @@ class TCGRCNN(nn.Module):
         tool_scores: list[Tensor] | None,
         part_scores: list[Tensor] | None,
     ) -> TCOutput:
-        """RoIs, pair features, relation and heads on the given boxes (features: the trunk's, the
-        B tool images then the B parts images), and the geometry branch on the images."""
+        """RoIs, pair features, relation and heads on the given boxes (features: the pyramid's
+        pair level, the B tool images then the B parts images), and the geometry branch on the
+        images."""
         b = len(tool_boxes)
         device = features.device
         tool_pooled, _ = self.rois(features[:b], tool_boxes, "tool")

@@ -45,7 +45,8 @@ def make_layer(
 
 
 class Trunk(nn.Module):
-    """Stem + layer1..3 over one-channel depth; its output feeds both the RPN and the RoIs."""
+    """Stem + layer1..3 over one-channel depth; the outputs of all three feed the FPN
+    (`pyramid.py`), which feeds the RPN, the box stage and the RoIs."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -55,7 +56,7 @@ class Trunk(nn.Module):
             net.conv1 = nn.Conv2d(1, 64, kernel_size=7, stride=2, padding=3, bias=False)
             self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
             self.layer1, self.layer2, self.layer3 = net.layer1, net.layer2, net.layer3
-            self.out_channels = 1024
+            self.level_channels = [256, 512, 1024]
         else:
             w0, (w1, w2, w3, _) = cfg.stem_width, cfg.widths
             b1, b2, b3, _ = cfg.blocks
@@ -68,11 +69,16 @@ class Trunk(nn.Module):
             self.layer1 = make_layer(BasicBlock, w0, w1, b1, 1, norm)
             self.layer2 = make_layer(BasicBlock, w1, w2, b2, 2, norm)
             self.layer3 = make_layer(BasicBlock, w2, w3, b3, cfg.layer3_stride, norm)
-            self.out_channels = w3
-        self.stride = 8 * (cfg.layer3_stride if cfg.backbone == "mini" else 2)
+            self.level_channels = [w1, w2, w3]
+        self.out_channels = self.level_channels[-1]
+        self.strides = [4, 8, 8 * (cfg.layer3_stride if cfg.backbone == "mini" else 2)]
+        self.stride = self.strides[-1]
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.layer3(self.layer2(self.layer1(self.stem(x))))
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The outputs of layer1, layer2 and layer3."""
+        c1 = self.layer1(self.stem(x))
+        c2 = self.layer2(c1)
+        return [c1, c2, self.layer3(c2)]
 
 
 class PairLayer4(nn.Module):

@@ -1,0 +1,47 @@
+"""The trunk's levels as the named feature maps the RPN and the box stage read, and the one map
+the pair branch reads.
+
+With `features="fpn"`, torchvision's `FeaturePyramidNetwork` on layer1..3 (strides 4, 8, 16):
+parts are 20-70 px at the small preset's 256 px width, a few cells of layer3's stride-16 map,
+and the long thin ones narrower than one; the stride-4 and stride-8 levels, given layer3's
+context by the top-down path, are where they can be found. The pair branch reads the stride-8
+level. With `features="single"` (checkpoints from before the FPN) all of them read layer3.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+from torch import Tensor, nn
+from torchvision.ops import FeaturePyramidNetwork
+
+from ..config import ModelConfig
+from .trunk import Trunk, norm_layer
+
+PAIR_LEVEL = 1  # the stride-8 level: the SR squares (80 / 120 px at 256 wide) are 10-15 cells
+
+
+class Pyramid(nn.Module):
+    """[layer1, layer2, layer3] -> {"0", "1", "2"} FPN maps (or {"0": layer3} when single)."""
+
+    def __init__(self, cfg: ModelConfig, trunk: Trunk) -> None:
+        super().__init__()
+        self.fpn: FeaturePyramidNetwork | None = None
+        if cfg.features == "fpn":
+            self.fpn = FeaturePyramidNetwork(
+                trunk.level_channels, cfg.fpn_channels, norm_layer=norm_layer(cfg.norm)
+            )
+            self.names = [str(k) for k in range(len(trunk.strides))]
+            self.strides = list(trunk.strides)
+            self.out_channels = cfg.fpn_channels
+            self.pair_level = self.names[PAIR_LEVEL]
+            self.pair_stride = trunk.strides[PAIR_LEVEL]
+        else:
+            self.names, self.strides = ["0"], [trunk.stride]
+            self.out_channels = trunk.out_channels
+            self.pair_level, self.pair_stride = "0", trunk.stride
+
+    def forward(self, levels: list[Tensor]) -> dict[str, Tensor]:
+        if self.fpn is None:
+            return {"0": levels[-1]}
+        return self.fpn(OrderedDict(zip(self.names, levels, strict=True)))
