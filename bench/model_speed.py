@@ -39,7 +39,7 @@ def bench(preset: str, variant: str, device: torch.device, batch: int, steps: in
     model.train()
 
     def step() -> None:
-        out = model(b.tool, b.parts, b.targets)
+        out = model(b.tool, b.parts, b.targets, views=b.views)
         loss = torch.stack(list(out.losses.values())).sum()
         opt.zero_grad()
         loss.backward()

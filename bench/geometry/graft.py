@@ -1,10 +1,11 @@
 """A whole-model checkpoint from a trained model and a geometry branch trained alone
 (branch_alone.py --out): the model's trunk, detector, pair features, relation and fitness head,
-and the branch in place of its attach and quaternion heads. For measuring the branch behind a
-detector and a fitness head before a whole model has been trained with it.
+and the branch in place of its attach and quaternion heads (or of its own branch). The branch
+shares no weight with the rest of the model, so this is the whole model with a branch trained
+for longer, or apart.
 
     .venv/bin/python bench/geometry/graft.py --base datasets/checkpoints/default/model.pt \
-        --branch runs/branch.pt --out runs/grafted.pt
+        --branch runs/branch.pt --out runs/grafted.pt [--geometry table|crop]
 """
 
 from __future__ import annotations
@@ -19,16 +20,17 @@ from tcmodel.config import ModelConfig
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--base", required=True, help="a tcmodel checkpoint (its heads are dropped)")
-    p.add_argument("--branch", required=True, help="a GeometryBranch state dict")
+    p.add_argument("--branch", required=True, help="a geometry branch's state dict")
+    p.add_argument("--geometry", default="table", choices=["table", "crop"])
     p.add_argument("--out", required=True)
     a = p.parse_args()
     base = read_checkpoint(a.base)
-    config = {**base["model_config"], "geometry": "crop"}
+    config = {**base["model_config"], "geometry": a.geometry}
     ModelConfig.from_dict(config)  # refuse a config the model cannot be built with
     weights = {
         k: v.float()
         for k, v in base["model"].items()
-        if not k.startswith(("heads.attach.", "heads.quaternion."))
+        if not k.startswith(("heads.attach.", "heads.quaternion.", "geometry."))
     }
     branch = torch.load(a.branch, map_location="cpu", weights_only=True)
     weights.update({f"geometry.{k}": v for k, v in branch.items()})

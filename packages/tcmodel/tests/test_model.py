@@ -12,6 +12,7 @@ from tcmodel.data import collate, encode
 from tcmodel.model import TCGRCNN
 from tcmodel.model.ggnn import GGNN, NoRelation
 from tcmodel.model.pairs import enumerate_pairs
+from tcmodel.model.table import Views
 
 
 def batch(samples, cfg, n=2):
@@ -23,7 +24,7 @@ def test_shapes_and_gradients(variant, samples):
     cfg = model_config(variant, "tiny")
     model = TCGRCNN(cfg).train()
     b = batch(samples, cfg)
-    out = model(b.tool, b.parts, b.targets)
+    out = model(b.tool, b.parts, b.targets, views=b.views)
     assert set(out.losses) == {
         "rpn_objectness",
         "rpn_box",
@@ -42,7 +43,7 @@ def test_shapes_and_gradients(variant, samples):
 
     model.eval()
     with torch.no_grad():
-        out = model(b.tool, b.parts)
+        out = model(b.tool, b.parts, views=b.views)
     for s in range(len(b)):
         o = out.sample(s)
         n = len(o["part_boxes"])
@@ -147,5 +148,8 @@ def test_paper_preset_is_resnet101_with_a_depth_stem():
     assert model.rois.part_side == 200 and model.rois.tool_side == 300
     model.eval()
     with torch.no_grad():  # a forward at a quarter of the size, to keep the test quick
-        out = model(torch.zeros(1, 1, 240, 320), torch.zeros(1, 1, 240, 320))
+        K = torch.tensor([[[262.5, 0.0, 159.5], [0.0, 262.5, 119.5], [0.0, 0.0, 1.0]]])
+        table = torch.tensor([0.8])
+        views = Views(K, K, table, table)
+        out = model(torch.zeros(1, 1, 240, 320), torch.zeros(1, 1, 240, 320), views=views)
     assert out.scores.numel() >= 1

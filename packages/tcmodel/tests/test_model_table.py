@@ -107,7 +107,9 @@ def test_a_top_down_crop_is_metric_and_turns_the_scene_back(angle):
     image[0, 0, vs, us] = 0.4  # 2 cm tall
     xyz, _, tables = flat_table(image)
     heights = tables.heights(xyz) / 0.05
-    centre = tables.under(box_rays(torch.tensor([[118.0, 86.0, 138.0, 106.0]]), K[None]), torch.tensor([0]))
+    centre = tables.under(
+        box_rays(torch.tensor([[118.0, 86.0, 138.0, 106.0]]), K[None]), torch.tensor([0])
+    )
     side, size = 0.24, 48
     crop = top_down(
         xyz, heights, tables, torch.tensor([0]), centre, torch.tensor([angle]), side, size
@@ -116,7 +118,12 @@ def test_a_top_down_crop_is_metric_and_turns_the_scene_back(angle):
     cell_area = (side / size) ** 2
     assert float(cells.sum()) * cell_area == pytest.approx(0.04 * 0.02, rel=0.35)
     rows, cols = torch.nonzero(cells, as_tuple=True)
-    seen = torch.stack([(cols.float().mean() + 0.5) / size - 0.5, (rows.float().mean() + 0.5) / size - 0.5]) * side
+    seen = (
+        torch.stack(
+            [(cols.float().mean() + 0.5) / size - 0.5, (rows.float().mean() + 0.5) / size - 0.5]
+        )
+        * side
+    )
     # the table frame's x is the camera's x; its y is z x x, the camera's -y seen from above
     offset = (tables.frames[0].T @ torch.tensor([0.06, 0.0, 0.0]))[:2]
     c, s = math.cos(angle), math.sin(angle)
@@ -131,7 +138,10 @@ def test_answers_equal_to_the_labels_give_the_labels_back(batch):
     cfg, b = batch
     branch = TableGeometry(cfg).train()  # turned crops
     out = branch(
-        b.tool, b.parts, [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets],
+        b.tool,
+        b.parts,
+        [t["tool_box"] for t in b.targets],
+        [t["part_boxes"] for t in b.targets],
         b.views,
     )
     p = out.part_poses
@@ -157,7 +167,8 @@ def test_answers_equal_to_the_labels_give_the_labels_back(batch):
     torch.testing.assert_close(r[valid], labels[valid], atol=1e-4, rtol=0)
     uv = project(p.points(f, e, y), p.K)
     torch.testing.assert_close(uv[valid], obj("obj_uv", 0.0)[valid], atol=1e-2, rtol=0)
-    # and the cost of that answer is its classes' cross-entropy alone, at any of its equivalents
+    # and the second look's cost of that answer is its classes' cross-entropy alone
+    p.axis = None
     cost, *_ = pose_costs(p, labels[:, None])
     assert float(cost[valid].max()) < 1e-3
 
@@ -168,11 +179,16 @@ def test_a_symmetric_twin_costs_what_the_label_costs(batch):
     cfg, b = batch
     branch = TableGeometry(cfg).eval()
     out = branch(
-        b.tool, b.parts, [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets],
+        b.tool,
+        b.parts,
+        [t["tool_box"] for t in b.targets],
+        [t["part_boxes"] for t in b.targets],
         b.views,
     )
     p = out.part_poses
-    labels = torch.tensor(Rotation.random(len(p.logits), random_state=2).as_matrix(), dtype=torch.float32)
+    labels = torch.tensor(
+        Rotation.random(len(p.logits), random_state=2).as_matrix(), dtype=torch.float32
+    )
     half = torch.tensor(Rotation.from_rotvec([0, 0, math.pi]).as_matrix(), dtype=torch.float32)
     twins = p.frames @ half @ p.frames.transpose(-1, -2) @ labels  # turned about the table's z
     both = torch.stack([labels, twins], 1)
@@ -212,3 +228,17 @@ def test_the_branch_learns_the_parts_of_a_few_samples(batch):
     assert float(errors.median()) < 10.0, errors
     uv = pad_cat([t["obj_uv"] for t in b.targets], 1, 0.0)[has][torch.arange(len(nearest)), nearest]
     assert float((out.part_uv[has] - uv).norm(dim=-1).median()) < 3.0
+
+
+def test_a_table_frame_model_asks_for_the_camera(batch):
+    """Without the camera there are no metres: predict() says what is missing."""
+    from tcmodel.model import TCGRCNN
+    from tcmodel.predict import Predictor
+
+    cfg, _ = batch
+    sample = generate_sample(CONFIG, 13, 0)
+    predictor = Predictor(TCGRCNN(cfg), cfg)
+    with pytest.raises(ValueError, match="camera"):
+        predictor.predict(sample.tool_depth, sample.parts_depth, None)
+    result = predictor.predict(sample.tool_depth, sample.parts_depth, sample.camera)
+    assert result.prediction.quaternions.shape[-1] == 4

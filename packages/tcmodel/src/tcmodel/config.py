@@ -86,7 +86,7 @@ class ModelConfig:
     depth_scale: float = 0.05  # metres of height above the table that map to 1.0 at the input
     # where rotations and attach points come from: "crop" (model/geometry.py, a CNN on a depth
     # crop of each object) or "heads" (linear heads on the pair feature, the paper's)
-    geometry: str = "crop"
+    geometry: str = "table"
     geometry_part: float = 240.0  # crop sides at 640 px width, scaled like the SR sides
     geometry_tool: float = 360.0
     table_part: float = 0.32  # metres: sides of the table-frame branch's top-down crops

@@ -33,6 +33,7 @@ from .table import Views, box_rays, fit_tables, points, top_down
 HEIGHT_LEVELS = (0.005, 0.01, 0.015, 0.02, 0.03, 0.04, 0.06)
 WIDTHS = {"logits": CLASSES * ENDS, "doubled": CLASSES * 2, "tilt": CLASSES * 2}
 ATTACH = CLASSES * ENDS * 3
+AXIS_NOISE = math.radians(5.0)  # training jitter of the second look's turn
 
 
 @dataclass
@@ -47,6 +48,8 @@ class Poses:
     centres: Tensor  # (N, 3) camera frame, metres: where each crop is centred on the table
     K: Tensor  # (N, 3, 3) of each object's image
     side: float  # metres
+    axis: Tensor | None = None  # (N, 2) the first look's (cos 2a, sin 2a) of the heading
+    axis_frames: Tensor | None = None  # (N, 3, 3) camera_from_crop of that first look
 
     def answer(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """The top class's (N, 3, 3) camera-frame rotations, and that class (face, end) and
@@ -85,17 +88,22 @@ class TableGeometry(nn.Module):
         channels = 1 + len(HEIGHT_LEVELS)
         self.part_net = CropNet(pose + ATTACH, cfg.norm, channels=channels)
         self.tool_net = CropNet(pose, cfg.norm, channels=channels)
+        self.part_axis = CropNet(2, cfg.norm, channels=channels)
+        self.tool_axis = CropNet(2, cfg.norm, channels=channels)
         self.register_buffer(
             "levels", torch.tensor(HEIGHT_LEVELS) / cfg.depth_scale, persistent=False
         )
-        for net in (self.part_net, self.tool_net):
+        for net in (self.part_net, self.tool_net, self.part_axis, self.tool_axis):
             with torch.no_grad():  # start at even odds, no tilt, attach at the centre
                 net.mlp[-1].weight.mul_(0.01)
                 net.mlp[-1].bias.zero_()
 
+    def look(self, maps: Tensor, net: CropNet) -> Tensor:
+        return net(torch.cat([maps, (maps > self.levels.view(1, -1, 1, 1)).to(maps)], 1))
+
     def read(
         self,
-        net: CropNet,
+        nets: tuple[CropNet, CropNet],
         images: Tensor,
         K: Tensor,
         table: Tensor,
@@ -107,14 +115,25 @@ class TableGeometry(nn.Module):
         tables = fit_tables(xyz)
         heights = tables.heights(xyz) / self.depth_scale
         owner = torch.cat(
-            [torch.full((len(b),), k, dtype=torch.long, device=images.device) for k, b in enumerate(boxes)]
+            [
+                torch.full((len(b),), k, dtype=torch.long, device=images.device)
+                for k, b in enumerate(boxes)
+            ]
         )
         centres = tables.under(box_rays(torch.cat(boxes), K[owner]), owner)
         angles = torch.zeros(len(owner), device=images.device, dtype=images.dtype)
         if self.training:
             angles = torch.rand_like(angles) * (2 * math.pi)
-        maps = top_down(xyz, heights, tables, owner, centres, angles, side, CROP)
-        out = net(torch.cat([maps, (maps > self.levels.view(1, -1, 1, 1)).to(maps)], 1))
+        # a first look finds the heading modulo a half turn; the second reads a crop turned onto
+        # it, so that face and end are told apart on a part lying along the crop's x axis
+        axis = self.look(
+            top_down(xyz, heights, tables, owner, centres, angles, side, CROP), nets[0]
+        )
+        turned = angles + axis_angle(axis.detach())
+        if self.training:  # the first look is a few degrees off: the second learns to correct it
+            turned = turned + torch.randn_like(turned) * AXIS_NOISE
+        maps = top_down(xyz, heights, tables, owner, centres, turned, side, CROP)
+        out = self.look(maps, nets[1])
         n = len(out)
         widths = list(WIDTHS.values()) + ([ATTACH] if attach else [])
         logits, doubled, tilt, *rest = out.split(widths, -1)
@@ -123,10 +142,12 @@ class TableGeometry(nn.Module):
             doubled.view(n, CLASSES, 2),
             tilt.view(n, CLASSES, 2),
             rest[0].view(n, CLASSES, ENDS, 3) if attach else None,
-            tables.frames[owner] @ rot_z(angles),
+            tables.frames[owner] @ rot_z(turned),
             centres,
             K[owner],
             side,
+            axis,
+            tables.frames[owner] @ rot_z(angles),
         )
 
     def forward(
@@ -143,7 +164,7 @@ class TableGeometry(nn.Module):
                 "pass the sample's camera to predict()"
             )
         parts = self.read(
-            self.part_net,
+            (self.part_axis, self.part_net),
             part_images,
             views.parts_K,
             views.parts_table,
@@ -152,7 +173,13 @@ class TableGeometry(nn.Module):
             True,
         )
         tool = self.read(
-            self.tool_net, tool_images, views.tool_K, views.tool_table, tool_boxes, self.tool_side, False
+            (self.tool_axis, self.tool_net),
+            tool_images,
+            views.tool_K,
+            views.tool_table,
+            tool_boxes,
+            self.tool_side,
+            False,
         )
         part_rotations, face, end, yaw = parts.answer()
         uv = project(parts.points(face, end, yaw), parts.K)
@@ -167,10 +194,19 @@ class TableGeometry(nn.Module):
         )
 
 
+def axis_costs(poses: Poses, labels: Tensor) -> Tensor:
+    """(N, E, 3, 3) camera-frame label rotations -> (N, E) L1 of the first look's doubled
+    heading to each label's."""
+    assert poses.axis is not None and poses.axis_frames is not None
+    _, yaw, _ = decompose(poses.axis_frames.transpose(-1, -2)[:, None] @ labels)
+    target = torch.stack([(2 * yaw).cos(), (2 * yaw).sin()], -1)
+    return (poses.axis[:, None] - target).abs().mean(-1)
+
+
 def pose_costs(poses: Poses, labels: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """(N, E, 3, 3) camera-frame label rotations -> per (object, label) the rotation cost
-    (class cross-entropy + heading L1 + tilt L1), the label's (face, end) classes and its
-    heading in the crop frame."""
+    (the first look's heading L1, the second's class cross-entropy + heading L1 + tilt L1), the
+    label's (face, end) classes and its heading in the second look's frame."""
     t = poses.frames.transpose(-1, -2)[:, None] @ labels
     face, yaw, tilt = decompose(t)
     rows = torch.arange(len(t), device=t.device)[:, None]
@@ -180,7 +216,10 @@ def pose_costs(poses: Poses, labels: Tensor) -> tuple[Tensor, Tensor, Tensor, Te
     ce = -log_p.gather(1, face * ENDS + end)
     heading = (doubled - torch.stack([(2 * yaw).cos(), (2 * yaw).sin()], -1)).abs().mean(-1)
     tilt_cost = (poses.tilt[rows, face] - tilt).abs().mean(-1)
-    return ce + heading + tilt_cost, face, end, yaw
+    cost = ce + heading + tilt_cost
+    if poses.axis is not None:
+        cost = cost + axis_costs(poses, labels)
+    return cost, face, end, yaw
 
 
 def table_losses(
@@ -215,16 +254,22 @@ def table_losses(
         parts.centres[has],
         parts.K[has],
         parts.side,
+        None if parts.axis is None else parts.axis[has],
+        None if parts.axis_frames is None else parts.axis_frames[has],
     )
     rot_cost, face, end, yaw = pose_costs(sub, obj_q_matrices[has])
     assert sub.attach is not None
     offset = (obj_xyz[has] - sub.centres[:, None])[..., None]  # (n, E, 3, 1) camera frame
     # in the crop frame turned by the label's heading: the same for a part at any heading
-    aligned = (rot_z(yaw).transpose(-1, -2) @ sub.frames.transpose(-1, -2)[:, None] @ offset)
+    aligned = rot_z(yaw).transpose(-1, -2) @ sub.frames.transpose(-1, -2)[:, None] @ offset
     local = aligned[..., 0] / sub.side
     rows = torch.arange(len(face), device=face.device)[:, None]
     attach_cost = (sub.attach[rows, face, end] - local).abs().mean(-1)
     with torch.no_grad():
-        pick = (rot_cost + attach_weight * attach_cost).masked_fill(~obj_valid[has], torch.inf).argmin(-1)
+        pick = (
+            (rot_cost + attach_weight * attach_cost)
+            .masked_fill(~obj_valid[has], torch.inf)
+            .argmin(-1)
+        )
     rows = rows[:, 0]
     return attach_cost[rows, pick].mean(), rot_cost[rows, pick].mean() + tool_loss

@@ -19,7 +19,7 @@ PAIR_KEYS = (
 )
 
 # per-part target entries, rows in the order of part_boxes
-PART_KEYS = ("obj_uv", "obj_q", "obj_valid")
+PART_KEYS = ("obj_uv", "obj_q", "obj_xyz", "obj_valid")
 
 
 def jitter_boxes(boxes: Tensor, sigma: float, size: tuple[int, int]) -> Tensor:
