@@ -1,5 +1,6 @@
 """Fixtures: synthetic samples (blocks on a table, see tcmodel.synthetic) and shards of them
-written with tcgen's own writer, so the tests read data through the same reader as training."""
+written with tcgen's own writer, so the tests read data through the same reader as training;
+and samples of tcgen's own generator, for what synthetic blocks cannot show."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 from tcgen import GeneratorConfig, Sample
+from tcgen.generate import generate_sample
 from tcgen.shards import write_shard
 from tcmodel.synthetic import make_sample
 
@@ -39,6 +41,14 @@ def _seed_and_one_thread():
 @pytest.fixture(scope="session")
 def samples() -> list[Sample]:
     return [make_sample(1, i) for i in range(16)]
+
+
+@pytest.fixture(scope="session")
+def generated_samples() -> list[Sample]:
+    """16 samples of tcgen's generator (pybullet scenes, rendered depth, kinect noise) at
+    160x120: about a second to make."""
+    config = GeneratorConfig(resolution=(160, 120))
+    return [generate_sample(config, 21, i) for i in range(16)]
 
 
 @pytest.fixture(scope="session")

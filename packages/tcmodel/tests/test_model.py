@@ -117,20 +117,37 @@ def test_fpn_levels_and_their_anchors(preset):
 
 
 def test_a_config_from_before_the_fpn_builds_the_single_level_model():
-    """Checkpoints without `features` (the shipped one) are single-level: layer3 for all."""
+    """Checkpoints without `features` (the shipped one) are single-level: layer3 for all, and
+    one set of detection heads for both images."""
     old = model_config("tc-grcnn-sr", "small").to_dict()
-    del old["features"], old["fpn_channels"]
+    del old["features"], old["fpn_channels"], old["detector_heads"]
     old["anchor_sizes"] = [32.0, 64.0, 128.0, 256.0]
     cfg = ModelConfig.from_dict(old)
-    assert cfg.features == "single"
+    assert cfg.features == "single" and cfg.detector_heads == "shared"
     model = TCGRCNN(cfg)
     assert model.pyramid.fpn is None and model.rois.spatial_scale == 1 / 16
     assert model.rpn.anchor_generator.num_anchors_per_location() == [20]
-    assert not any(k.startswith("pyramid.") for k in model.state_dict())
+    assert not any(k.startswith(("pyramid.", "tool_")) for k in model.state_dict())
     with pytest.raises(ConfigError, match="one anchor size per level"):
         model_config("tc-grcnn-sr", "small", anchor_sizes=(32.0, 64.0, 128.0, 256.0))
     with pytest.raises(ConfigError, match="unknown features 'fp'"):
         model_config("tc-grcnn-sr", "small", features="fp")
+
+
+def test_the_tool_images_have_their_own_detection_heads(samples):
+    """With split heads the tool images' detections are the tool heads' alone, the parts
+    images' the parts heads' alone: a piece of the tool is a negative in one, a part in the
+    other."""
+    cfg = model_config("tc-grcnn-sr", "tiny")
+    model = TCGRCNN(cfg).eval()
+    b = batch(samples, cfg)
+    with torch.no_grad():
+        before = model(b.tool, b.parts)
+        for p in model.tool_box_head.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+        after = model(b.tool, b.parts)
+    assert not torch.equal(torch.cat(before.tool_boxes), torch.cat(after.tool_boxes))
+    assert all(torch.equal(x, y) for x, y in zip(before.part_boxes, after.part_boxes, strict=True))
 
 
 def test_paper_preset_is_resnet101_with_a_depth_stem():

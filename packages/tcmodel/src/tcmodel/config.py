@@ -66,6 +66,9 @@ class ModelConfig:
     # is not a part (the box stage after it learns the rest)
     rpn_fg_iou: float = 0.6
     rpn_bg_iou: float = 0.5
+    # "split": the tool images and the parts images have their own RPN and box-stage heads
+    # (model/detection.py says why); "shared": one set for both (checkpoints from before)
+    detector_heads: str = "split"
     # the box stage after the RPN (Faster R-CNN's RoI head, class-agnostic)
     box_hidden: int = 256
     box_batch_per_image: int = 128
@@ -101,6 +104,10 @@ class ModelConfig:
             raise ConfigError(f"unknown geometry {self.geometry!r}; one of crop, heads")
         if self.features not in ("fpn", "single"):
             raise ConfigError(f"unknown features {self.features!r}; one of fpn, single")
+        if self.detector_heads not in ("split", "shared"):
+            raise ConfigError(
+                f"unknown detector_heads {self.detector_heads!r}; one of split, shared"
+            )
         if self.features == "fpn" and len(self.anchor_sizes) != FPN_LEVELS:
             raise ConfigError(
                 f"features 'fpn' needs one anchor size per level ({FPN_LEVELS}); "
@@ -138,6 +145,7 @@ class ModelConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
         kw.setdefault("geometry", "heads")  # checkpoints written before the geometry branch
         kw.setdefault("features", "single")  # and before the FPN
+        kw.setdefault("detector_heads", "shared")  # and before the tool's own heads
         return cls(**kw)
 
 

@@ -8,6 +8,7 @@ from torch import Tensor, nn
 
 from ..config import ModelConfig
 from .boxes import build_box_head
+from .detection import box_targets, propose_and_detect
 from .detector import Detector
 from .geometry import GeometryBranch, assemble
 from .ggnn import build_relation
@@ -17,7 +18,7 @@ from .output import TCOutput
 from .pairs import PairFeatures, enumerate_pairs, segment_log_softmax
 from .pyramid import Pyramid
 from .rois import RoIs
-from .rpn import build_rpn, image_list
+from .rpn import build_rpn
 from .targets import false_parts, jitter_boxes, with_false_parts
 from .trunk import Trunk
 
@@ -45,6 +46,10 @@ class TCGRCNN(nn.Module):
         channels = self.pyramid.out_channels
         self.rpn = build_rpn(cfg, channels)
         self.box_head = build_box_head(cfg, channels, self.pyramid.strides)
+        # with split heads `rpn` and `box_head` are the parts images' (see detection.py)
+        split = cfg.detector_heads == "split"
+        self.tool_rpn = build_rpn(cfg, channels) if split else None
+        self.tool_box_head = build_box_head(cfg, channels, self.pyramid.strides) if split else None
         self.detector = Detector(cfg)
         self.rois = RoIs(cfg, self.pyramid.pair_stride)
         self.pair_features = PairFeatures(cfg, channels)
@@ -117,23 +122,17 @@ class TCGRCNN(nn.Module):
         with any false detections added, the detection losses); with targets the boxes are the
         ground truth's, jittered while training, and carry no scores."""
         size = (int(tool.shape[-1]), int(tool.shape[-2]))
-        box_targets = None
+        wanted = None
         if targets is not None:
-            box_targets = [t["tool_box"] for t in targets] + [t["part_boxes"] for t in targets]
-            box_targets = [
-                {"boxes": b, "labels": b.new_ones(len(b), dtype=torch.int64)} for b in box_targets
-            ]
-        images = image_list(torch.cat([tool, parts]))
-        proposals, objectness, losses = self.rpn(images, levels, box_targets)
-        detections, box_losses = self.box_head(
-            levels,
-            proposals,
-            images.image_sizes,
-            box_targets if self.training else None,
+            wanted = box_targets(
+                [t["tool_box"] for t in targets] + [t["part_boxes"] for t in targets]
+            )
+        heads = [(self.rpn, self.box_head)]
+        if self.tool_rpn is not None:
+            heads = [(self.tool_rpn, self.tool_box_head), *heads]
+        proposals, objectness, detections, losses = propose_and_detect(
+            heads, torch.cat([tool, parts]), levels, wanted, self.training
         )
-        if box_losses:
-            losses["box_class"] = box_losses["loss_classifier"]
-            losses["box_reg"] = box_losses["loss_box_reg"]
 
         if targets is None:
             tool_boxes, tool_scores, part_boxes, part_scores = self.detector(
