@@ -58,6 +58,13 @@ class TCGRCNN(nn.Module):
         self.geometry = GeometryBranch(cfg) if cfg.geometry == "crop" else None
         self.criterion = Criterion(**GEOMETRY_WEIGHTS) if self.geometry else Criterion()
 
+    @property
+    def detection_heads(self) -> list[tuple[nn.Module, nn.Module]]:
+        """[(rpn, box stage)] for both images, or the tool images' then the parts images'."""
+        if self.tool_rpn is None or self.tool_box_head is None:
+            return [(self.rpn, self.box_head)]
+        return [(self.tool_rpn, self.tool_box_head), (self.rpn, self.box_head)]
+
     @torch.no_grad()
     def add_false_detections(
         self,
@@ -127,11 +134,8 @@ class TCGRCNN(nn.Module):
             wanted = box_targets(
                 [t["tool_box"] for t in targets] + [t["part_boxes"] for t in targets]
             )
-        heads = [(self.rpn, self.box_head)]
-        if self.tool_rpn is not None:
-            heads = [(self.tool_rpn, self.tool_box_head), *heads]
         proposals, objectness, detections, losses = propose_and_detect(
-            heads, torch.cat([tool, parts]), levels, wanted, self.training
+            self.detection_heads, torch.cat([tool, parts]), levels, wanted, self.training
         )
 
         if targets is None:
