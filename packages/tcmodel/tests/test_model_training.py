@@ -14,10 +14,9 @@ from tcmodel.synthetic import MemoryReader, make_sample
 from tcmodel.train import TrainArgs, train
 
 
-@pytest.mark.slow
-def test_tiny_overfits_16_samples(tmp_path):
-    """Training ATS (predicted boxes, IoU >= 0.5) reaches 0.9 for tc-grcnn-sr."""
-    samples = [make_sample(1, i) for i in range(16)]
+def overfit(samples, out: Path, steps: int, val_every: int) -> tuple[dict, float]:
+    """The tiny tc-grcnn-sr trained on `samples` alone (AdamW, cosine, batch 4): the run's
+    summary, whose best validation ATS is on those same samples, and its seconds."""
     cfg = model_config("tc-grcnn-sr", "tiny")
     reader = MemoryReader(samples)
     ds = ShardDataset(
@@ -31,24 +30,47 @@ def test_tiny_overfits_16_samples(tmp_path):
     )
     args = TrainArgs(
         shards=None,
-        out=tmp_path,
+        out=out,
         preset="tiny",
-        steps=300,
+        steps=steps,
         batch_size=4,
         lr=1e-3,
         optimizer="adamw",
         schedule="cosine",
         warmup=20,
-        val_every=50,
+        val_every=val_every,
         progress=False,
         log_every=50,
     )
     t0 = time.perf_counter()
     summary = train(args, dataset=ds, val_samples=lambda: samples)
-    elapsed = time.perf_counter() - t0
+    return summary, time.perf_counter() - t0
+
+
+@pytest.mark.slow
+def test_tiny_overfits_16_samples(tmp_path):
+    """Training ATS (predicted boxes, IoU >= 0.5) reaches 0.9 for tc-grcnn-sr on synthetic
+    blocks: the quick check of the whole training path."""
+    samples = [make_sample(1, i) for i in range(16)]
+    summary, elapsed = overfit(samples, tmp_path, steps=150, val_every=50)
+    print(
+        f"overfit (synthetic): best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s"
+    )
     assert summary["best_val_ats"] >= 0.9, f"training ATS only {summary['best_val_ats']}"
     assert (tmp_path / "best.pt").exists() and (tmp_path / "curves.png").exists()
-    print(f"overfit: best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s")
+
+
+@pytest.mark.slow
+def test_tiny_overfits_16_generated_samples(generated_samples, tmp_path):
+    """The same on 16 of tcgen's scenes (real part shapes, kinect noise), scored once, at the
+    end. The issue asks for ATS >= 0.9 within 90 s of one core: 350 steps took 85-88 s on a
+    loaded 2-core machine (docs/model.md); the time is printed, not asserted, as it depends on
+    the load."""
+    summary, elapsed = overfit(generated_samples, tmp_path, steps=350, val_every=350)
+    print(
+        f"overfit (generated): best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s"
+    )
+    assert summary["best_val_ats"] >= 0.9, f"training ATS only {summary['best_val_ats']}"
 
 
 def test_resume_continues_the_run(shard_dir, tmp_path):

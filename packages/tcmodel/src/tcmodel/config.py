@@ -71,6 +71,10 @@ class ModelConfig:
     detector_heads: str = "split"
     # the box stage after the RPN (Faster R-CNN's RoI head, class-agnostic)
     box_hidden: int = 256
+    # RoIAlign samples per bin side: 1 for the FPN, where each box is pooled from the level at
+    # which it is 5-6 cells across and a 7x7 bin is under a cell (the backward pass of the
+    # box stage's RoIAlign was a quarter of a tiny training step at 2); 2 before it
+    box_sampling: int = 1
     box_batch_per_image: int = 128
     # detections that become candidate parts at evaluation
     det_score: float = 0.5
@@ -146,6 +150,7 @@ class ModelConfig:
         kw.setdefault("geometry", "heads")  # checkpoints written before the geometry branch
         kw.setdefault("features", "single")  # and before the FPN
         kw.setdefault("detector_heads", "shared")  # and before the tool's own heads
+        kw.setdefault("box_sampling", 2)
         return cls(**kw)
 
 
@@ -185,7 +190,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "box_hidden": 128,
         "box_batch_per_image": 64,
         "rpn_pre_nms": (300, 200),
-        "rpn_post_nms": (60, 40),
+        "rpn_post_nms": (120, 60),  # 60 / 40 missed a part of the 16 generated samples in three
         "rpn_batch_per_image": 256,
         "rpn_fg_iou": 0.5,  # small boxes on a coarse grid: few anchors reach 0.6
         "rpn_bg_iou": 0.4,

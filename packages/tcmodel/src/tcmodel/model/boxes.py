@@ -26,7 +26,7 @@ def build_box_head(cfg: ModelConfig, in_channels: int, strides: list[int]) -> Ro
     pool = MultiScaleRoIAlign(
         featmap_names=names,
         output_size=cfg.roi_size,
-        sampling_ratio=2,
+        sampling_ratio=cfg.box_sampling,
         canonical_scale=max(1, round(top / math.sqrt(2))),
         canonical_level=round(math.log2(strides[-1])),
     )
