@@ -84,6 +84,7 @@ def main() -> None:
         if a.geometry == "table":
             return branch(batch.tool, batch.parts, tool_boxes, part_boxes, batch.views)
         return branch(batch.tool, batch.parts, tool_boxes, part_boxes)
+
     opt = torch.optim.AdamW(branch.parameters(), lr=a.lr)
     data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
     stream = iter(torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate))

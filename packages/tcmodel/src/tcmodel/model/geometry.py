@@ -258,5 +258,9 @@ def assemble(
     uv = geometry.part_uv[index]
     r = geometry.tool_rotations[owner][:, None] @ geometry.part_rotations[index].transpose(-1, -2)
     side = geometry.part_side
-    scale = side[index][..., None].expand_as(uv) if isinstance(side, Tensor) else uv.new_full(uv.shape, side)
+    scale = (
+        side[index][..., None].expand_as(uv)
+        if isinstance(side, Tensor)
+        else uv.new_full(uv.shape, side)
+    )
     return uv, scale, matrix_to_quaternion(r)

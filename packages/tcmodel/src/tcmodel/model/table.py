@@ -42,12 +42,14 @@ class Views:
     @classmethod
     def stack(cls, views: list[dict[str, Tensor]]) -> Views:
         """Per-sample dicts with this class's fields -> one batch."""
-        return cls(**{f.name: torch.stack([v[f.name] for v in views]) for f in dataclasses.fields(cls)})
+        return cls(
+            **{f.name: torch.stack([v[f.name] for v in views]) for f in dataclasses.fields(cls)}
+        )
 
 
 def points(images: Tensor, K: Tensor, table: Tensor, depth_scale: float) -> Tensor:
     """(B, 1, h, w) prepared depth -> (B, h, w, 3) camera-frame points in metres."""
-    b, _, h, w = images.shape
+    h, w = images.shape[-2:]
     depth = table[:, None, None] - images[:, 0] * depth_scale
     v, u = torch.meshgrid(
         torch.arange(h, device=images.device, dtype=images.dtype),
@@ -81,22 +83,25 @@ class Tables:
         return rays * t[:, None]
 
 
+def weighted_plane(p: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """(B, n, 3) points, (B, n) weights -> each batch's (centroid, unit normal towards the
+    camera at the origin): the direction of least weighted spread."""
+    origin = (w[..., None] * p).sum(1) / w.sum(1, keepdim=True).clamp(min=1.0)
+    d = (p - origin[:, None]) * w[..., None].sqrt()
+    normal = torch.linalg.eigh(d.transpose(1, 2) @ d)[1][..., 0]
+    return origin, torch.where((normal * origin).sum(-1, keepdim=True) > 0, -normal, normal)
+
+
 @torch.no_grad()
 def fit_tables(xyz: Tensor) -> Tables:
     """(B, h, w, 3) points -> each image's table: least squares on every point, then again on
     those within each of `PLANE_BANDS` of the last plane (the table is the bulk of the view;
     the objects on it, a few centimetres tall, drop out by the second fit)."""
     p = xyz[:, ::PLANE_STEP, ::PLANE_STEP].reshape(len(xyz), -1, 3)
-    w = torch.ones(p.shape[:2], device=p.device, dtype=p.dtype)
-    for band in (math.inf, *PLANE_BANDS):
-        if band != math.inf:
-            w = (((p - origin[:, None]) * normal[:, None]).sum(-1).abs() < band).to(p.dtype)
-        total = w.sum(1, keepdim=True).clamp(min=1.0)
-        origin = (w[..., None] * p).sum(1) / total
-        d = (p - origin[:, None]) * w[..., None].sqrt()
-        _, vectors = torch.linalg.eigh(d.transpose(1, 2) @ d)
-        normal = vectors[..., 0]  # least spread
-        normal = torch.where((normal * origin).sum(-1, keepdim=True) > 0, -normal, normal)
+    origin, normal = weighted_plane(p, torch.ones(p.shape[:2], device=p.device, dtype=p.dtype))
+    for band in PLANE_BANDS:
+        near = ((p - origin[:, None]) * normal[:, None]).sum(-1).abs() < band
+        origin, normal = weighted_plane(p, near.to(p.dtype))
     x = torch.zeros_like(normal)
     x[:, 0] = 1.0
     x = F.normalize(x - (x * normal).sum(-1, keepdim=True) * normal, dim=-1)
