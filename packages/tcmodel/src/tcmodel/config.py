@@ -110,9 +110,7 @@ class ModelConfig:
         if self.aggregate not in ("sum", "mean"):
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
         if self.geometry not in GEOMETRIES:
-            raise ConfigError(
-                f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}"
-            )
+            raise ConfigError(f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}")
         if self.features not in ("fpn", "single"):
             raise ConfigError(f"unknown features {self.features!r}; one of fpn, single")
         if self.detector_heads not in ("split", "shared"):

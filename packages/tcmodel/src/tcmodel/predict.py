@@ -118,9 +118,7 @@ class Predictor:
         views = None
         if camera is not None:
             K = scale_intrinsics(camera.intrinsics, *scale)[None].to(self.device)
-            views = Views(
-                K, K, torch.tensor([tool_table]).to(K), torch.tensor([parts_table]).to(K)
-            )
+            views = Views(K, K, torch.tensor([tool_table]).to(K), torch.tensor([parts_table]).to(K))
         given = None
         if boxes is not None:
             tool_box = torch.tensor(boxes[0], dtype=torch.float32).reshape(1, 4)
