@@ -81,7 +81,7 @@ def test_ggnn_pairs_hear_only_their_own_sample():
 
 
 def test_square_rois_have_the_papers_sides_scaled():
-    cfg = model_config("tc-grcnn-sr", "small")
+    cfg = model_config("tc-grcnn-sr", "small", sr_units="pixels")
     model = TCGRCNN(cfg)
     box = torch.tensor([[10.0, 20.0, 30.0, 60.0]])
     part = model.rois.regions(box, "part")[0]
@@ -143,16 +143,16 @@ def test_the_tool_images_have_their_own_detection_heads(samples):
     model = TCGRCNN(cfg).eval()
     b = batch(samples, cfg)
     with torch.no_grad():
-        before = model(b.tool, b.parts)
+        before = model(b.tool, b.parts, views=b.views)
         for p in model.tool_box_head.parameters():
             p.add_(0.5 * torch.randn_like(p))
-        after = model(b.tool, b.parts)
+        after = model(b.tool, b.parts, views=b.views)
     assert not torch.equal(torch.cat(before.tool_boxes), torch.cat(after.tool_boxes))
     assert all(torch.equal(x, y) for x, y in zip(before.part_boxes, after.part_boxes, strict=True))
 
 
 def test_paper_preset_is_resnet101_with_a_depth_stem():
-    cfg = model_config("tc-grcnn-sr", "paper")
+    cfg = model_config("tc-grcnn-sr", "paper", sr_units="pixels")
     assert cfg.input_size == (640, 480)
     model = TCGRCNN(cfg)
     assert model.trunk.stem[0].in_channels == 1
@@ -170,3 +170,27 @@ def test_paper_preset_is_resnet101_with_a_depth_stem():
         views = Views(K, K, table, table)
         out = model(torch.zeros(1, 1, 240, 320), torch.zeros(1, 1, 240, 320), views=views)
     assert out.scores.numel() >= 1
+
+
+def test_metric_square_rois_mean_the_same_at_any_distance(samples):
+    """A metric square is sr_part_m at the depth of the table under the box: twice as far, half
+    the pixels; at the samples' own camera, about the paper's 200 px at 640 wide."""
+    from tcmodel.model.table import pixels_per_metre
+
+    cfg = model_config("tc-grcnn-sr", "small")
+    assert cfg.sr_units == "metres"
+    model = TCGRCNN(cfg)
+    b = batch(samples, cfg, n=1)
+    box = [b.targets[0]["part_boxes"][:1]]
+    near = pixels_per_metre(b.parts, b.views.parts_K, b.views.parts_table, box, cfg.depth_scale)
+    # the same scene twice as far: depths double, the prepared heights halve in metres
+    far = pixels_per_metre(
+        b.parts, b.views.parts_K, b.views.parts_table * 2, box, cfg.depth_scale
+    )
+    side = model.rois.regions(box[0], "part", near[0])[0]
+    side = float(side[2] - side[0])
+    assert side == pytest.approx(float(near[0][0]) * cfg.sr_part_m)
+    assert float(far[0][0]) == pytest.approx(float(near[0][0]) / 2, rel=0.1)
+    assert 0.5 * 200 * cfg.scale < side < 2 * 200 * cfg.scale
+    with pytest.raises(ValueError, match="pixels per metre"):
+        model.rois.regions(box[0], "part")

@@ -154,7 +154,7 @@ def test_python_api(trained_ckpt, samples):
     s = samples[0]
     result = model.predict(s.tool_depth, s.parts_depth, s.camera)
     assert result.to_dict()["tool"]["box"]
-    metres = model.predict(s.tool_depth_m, s.parts_depth_m)  # float metres work as well
+    metres = model.predict(s.tool_depth_m, s.parts_depth_m, s.camera)  # float metres work too
     assert metres.prediction.pairs.shape == result.prediction.pairs.shape
 
 

@@ -51,6 +51,11 @@ class ModelConfig:
     # SR RoI sides at 640 px width, scaled with the input width (the paper: 200 parts, 300 tool)
     sr_part: float = 200.0
     sr_tool: float = 300.0
+    # "metres": SR squares of sr_part_m / sr_tool_m at the object's depth (the paper's 200 and
+    # 300 px at 640 for a Kinect at about 0.7 m); "pixels": the paper's squares, sr_part/sr_tool
+    sr_units: str = "metres"
+    sr_part_m: float = 0.25
+    sr_tool_m: float = 0.38
     roi_size: int = 7
     # "fpn": a FeaturePyramidNetwork on layer1..3 (strides 4, 8, 16) for the RPN and the box
     # stage; "single": layer3 alone (checkpoints from before the FPN)
@@ -111,6 +116,8 @@ class ModelConfig:
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
         if self.geometry not in GEOMETRIES:
             raise ConfigError(f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}")
+        if self.sr_units not in ("metres", "pixels"):
+            raise ConfigError(f"unknown sr_units {self.sr_units!r}; one of metres, pixels")
         if self.features not in ("fpn", "single"):
             raise ConfigError(f"unknown features {self.features!r}; one of fpn, single")
         if self.detector_heads not in ("split", "shared"):
@@ -156,6 +163,7 @@ class ModelConfig:
         kw.setdefault("features", "single")  # and before the FPN
         kw.setdefault("detector_heads", "shared")  # and before the tool's own heads
         kw.setdefault("box_sampling", 2)
+        kw.setdefault("sr_units", "pixels")  # and before metric squares
         return cls(**kw)
 
 

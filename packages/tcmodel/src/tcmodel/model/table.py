@@ -109,6 +109,23 @@ def fit_tables(xyz: Tensor) -> Tables:
     return Tables(normal, origin, frames)
 
 
+@torch.no_grad()
+def pixels_per_metre(
+    images: Tensor, K: Tensor, table: Tensor, boxes: list[Tensor], depth_scale: float
+) -> list[Tensor]:
+    """Per image, each box's pixels per metre at the depth of the table under its centre."""
+    tables = fit_tables(points(images, K, table, depth_scale))
+    owner = torch.cat(
+        [
+            torch.full((len(b),), k, dtype=torch.long, device=images.device)
+            for k, b in enumerate(boxes)
+        ]
+    )
+    under = tables.under(box_rays(torch.cat(boxes), K[owner]), owner)
+    scale = K[owner, 0, 0] / under[:, 2].clamp(min=1e-3)
+    return list(scale.split([len(b) for b in boxes]))
+
+
 def box_rays(boxes: Tensor, K: Tensor) -> Tensor:
     """(N, 4) boxes (continuous pixel edges) and their images' (N, 3, 3) K -> (N, 3) rays
     through the box centres."""
