@@ -183,10 +183,8 @@ def test_metric_square_rois_mean_the_same_at_any_distance(samples):
     b = batch(samples, cfg, n=1)
     box = [b.targets[0]["part_boxes"][:1]]
     near = pixels_per_metre(b.parts, b.views.parts_K, b.views.parts_table, box, cfg.depth_scale)
-    # the same scene twice as far: depths double, the prepared heights halve in metres
-    far = pixels_per_metre(
-        b.parts, b.views.parts_K, b.views.parts_table * 2, box, cfg.depth_scale
-    )
+    # the same table twice as far (the heights above it kept in metres)
+    far = pixels_per_metre(b.parts, b.views.parts_K, b.views.parts_table * 2, box, cfg.depth_scale)
     side = model.rois.regions(box[0], "part", near[0])[0]
     side = float(side[2] - side[0])
     assert side == pytest.approx(float(near[0][0]) * cfg.sr_part_m)
