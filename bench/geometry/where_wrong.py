@@ -1,0 +1,113 @@
+"""Where the table-frame branch's rotation error comes from, per labelled part of held-out
+samples on their ground-truth boxes: is the face down right (that of any of the part's listed
+equivalents), and given the face, is the end reversed, is the heading right; by part thickness
+and by symmetry.
+
+    .venv/bin/python bench/geometry/where_wrong.py --branch runs/branch.pt \
+        --shards /work/runs/geo/test --samples 160
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+
+import numpy as np
+import torch
+from tcmodel.config import model_config
+from tcmodel.data import ShardDataset, collate
+from tcmodel.model.losses import pad_cat
+from tcmodel.model.poses import decompose
+from tcmodel.model.rotations import quaternion_to_matrix
+from tcmodel.model.table import box_rays, fit_tables, points, top_down
+from tcmodel.model.table_geometry import TableGeometry
+
+THICKNESS = [0.0, 0.008, 0.015, 0.03, 1.0]  # m: bins of a part's height above the table
+
+
+def thickness(batch, depth_scale: float) -> torch.Tensor:
+    """(N,) each part's height: the 98th percentile of the middle of its top-down map."""
+    xyz = points(batch.parts, batch.views.parts_K, batch.views.parts_table, depth_scale)
+    tables = fit_tables(xyz)
+    boxes = [t["part_boxes"] for t in batch.targets]
+    owner = torch.cat([torch.full((len(b),), k) for k, b in enumerate(boxes)])
+    centres = tables.under(box_rays(torch.cat(boxes), batch.views.parts_K[owner]), owner)
+    maps = top_down(
+        xyz, tables.heights(xyz), tables, owner, centres, torch.zeros(len(owner)), 0.32, 48
+    )
+    return maps[:, 0, 12:36, 12:36].flatten(1).quantile(0.98, dim=1)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--branch", required=True, help="a table-frame branch's state dict")
+    p.add_argument("--shards", required=True)
+    p.add_argument("--samples", type=int, default=160)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    cfg = model_config("tc-grcnn-sr", "small", geometry="table")
+    branch = TableGeometry(cfg)
+    branch.load_state_dict(torch.load(a.branch, map_location="cpu", weights_only=True))
+    branch.eval()
+    data = ShardDataset(a.shards, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
+    loader = torch.utils.data.DataLoader(data, batch_size=8, collate_fn=collate)
+    rows = []
+    with torch.no_grad():
+        for batch in itertools.islice(loader, a.samples // 8):
+            t = batch.targets
+            out = branch(
+                batch.tool,
+                batch.parts,
+                [x["tool_box"] for x in t],
+                [x["part_boxes"] for x in t],
+                batch.views,
+            )
+            poses = out.part_poses
+            valid = pad_cat([x["obj_valid"] for x in t], 1, False)
+            labels = quaternion_to_matrix(pad_cat([x["obj_q"] for x in t], 1, 0.0))
+            label_face, label_yaw, _ = decompose(poses.frames.transpose(-1, -2)[:, None] @ labels)
+            r, face, _, yaw = poses.answer()
+            cos = (
+                (r[:, None].transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1
+            ) / 2
+            deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~valid, 999.0)
+            same_face = valid & (label_face == face[:, None])
+            d = label_yaw - yaw[:, None]
+            yaw_err = (
+                torch.rad2deg(torch.atan2(d.sin(), d.cos())).abs().masked_fill(~same_face, 999)
+            )
+            yaw_err = yaw_err.min(-1).values
+            height = thickness(batch, cfg.depth_scale)
+            for k in torch.nonzero(valid.any(-1))[:, 0].tolist():
+                rows.append(
+                    (
+                        float(deg[k].min()),
+                        bool(same_face[k].any()),
+                        float(yaw_err[k]),
+                        int(valid[k].sum()),
+                        float(height[k]),
+                    )
+                )
+    x = np.array(rows)
+    rot, face_right, yaw_err, equivalents, height = x.T
+    face_right = face_right.astype(bool)
+    report = {
+        "parts": len(x),
+        "rot_deg_median": float(np.median(rot)),
+        "rot_within_30": float((rot <= 30).mean()),
+        "face_right": float(face_right.mean()),
+        "given_face_end_reversed": float((yaw_err[face_right] > 150).mean()),
+        "given_face_within_30": float((rot[face_right] <= 30).mean()),
+        "no_symmetry_within_30": float((rot[equivalents == 1] <= 30).mean()),
+        "symmetry_within_30": float((rot[equivalents > 1] <= 30).mean()),
+        "face_right_by_thickness_m": {
+            f"{lo}-{hi}": float(face_right[(height >= lo) & (height < hi)].mean())
+            for lo, hi in itertools.pairwise(THICKNESS)
+        },
+    }
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
