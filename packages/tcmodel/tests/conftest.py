@@ -73,5 +73,9 @@ def trained_ckpt(tmp_path_factory: pytest.TempPathFactory, shard_dir: Path) -> P
     from tcmodel.train import TrainArgs, train
 
     out = tmp_path_factory.mktemp("run")
-    train(TrainArgs(shards=str(shard_dir), out=out, preset="tiny", steps=3, progress=False))
+    train(
+        TrainArgs(
+            shards=str(shard_dir), out=out, preset="tiny", steps=3, batch_size=2, progress=False
+        )
+    )
     return out / "last.pt"

@@ -74,7 +74,14 @@ def test_tiny_overfits_16_generated_samples(generated_samples, tmp_path):
 
 
 def test_resume_continues_the_run(shard_dir, tmp_path):
-    base = dict(shards=str(shard_dir), out=tmp_path, preset="tiny", progress=False, log_every=1)
+    base = dict(
+        shards=str(shard_dir),
+        out=tmp_path,
+        preset="tiny",
+        progress=False,
+        log_every=1,
+        batch_size=2,
+    )
     before = train(TrainArgs(steps=3, **base))
     first = (tmp_path / "metrics.csv").read_text()
     summary = train(TrainArgs(steps=5, resume=True, **base))
@@ -93,15 +100,12 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
 
 
 def test_resume_refuses_another_optimiser(shard_dir, tmp_path):
-    """An AdamW run resumed as SGD would load AdamW's state into SGD (a KeyError deep in torch):
-    it is refused up front, naming what differs."""
-    base = dict(shards=str(shard_dir), out=tmp_path, preset="tiny", progress=False, steps=2)
-    train(TrainArgs(optimizer="adamw", schedule="cosine", **base))
-    with pytest.raises(CheckpointError, match=r"optimizer adamw \(now sgd\).*schedule cosine"):
-        train(TrainArgs(resume=True, **{**base, "steps": 4}))
-    assert (
-        train(TrainArgs(resume=True, optimizer="adamw", schedule="cosine", **{**base, "steps": 4}))[
-            "steps"
-        ]
-        == 4
+    """An AdamW run (the default) resumed as SGD would load AdamW's state into SGD (a KeyError
+    deep in torch): it is refused up front, naming what differs."""
+    base = dict(
+        shards=str(shard_dir), out=tmp_path, preset="tiny", progress=False, steps=2, batch_size=2
     )
+    train(TrainArgs(**base))
+    with pytest.raises(CheckpointError, match=r"optimizer adamw \(now sgd\).*schedule cosine"):
+        train(TrainArgs(resume=True, optimizer="sgd", schedule="constant", **{**base, "steps": 4}))
+    assert train(TrainArgs(resume=True, **{**base, "steps": 4}))["steps"] == 4

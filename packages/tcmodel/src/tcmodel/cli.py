@@ -28,11 +28,18 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "default: the config's, the table-frame branch",
     )
     p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--batch-size", type=int, default=2)
+    p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=0.001)
-    p.add_argument("--optimizer", default="sgd", choices=["sgd", "adamw"])
-    p.add_argument("--schedule", default="constant", choices=["constant", "cosine"])
-    p.add_argument("--warmup", type=int, default=0, help="steps of linear lr warm-up")
+    p.add_argument(
+        "--optimizer",
+        default="adamw",
+        choices=["adamw", "sgd"],
+        help="adamw (default, measured to learn faster from scratch) or sgd (the paper's)",
+    )
+    p.add_argument("--schedule", default="cosine", choices=["cosine", "constant"])
+    p.add_argument(
+        "--warmup", type=int, default=200, help="steps of linear lr warm-up (at most steps/10)"
+    )
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--augment", action="store_true", help="extra depth noise and zoom")

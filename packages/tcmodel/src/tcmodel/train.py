@@ -41,12 +41,14 @@ class TrainArgs:
     variant: str = "tc-grcnn-sr"
     preset: str = "small"
     steps: int = 1000
-    batch_size: int = 2
+    # the recipe measured on this project's CPUs (docs/model.md, Training); the paper's is SGD,
+    # momentum 0.9, lr 1e-3 constant, no warm-up, which from scratch learned far slower
+    batch_size: int = 4
     lr: float = 0.001
-    optimizer: str = "sgd"  # "sgd" (momentum 0.9, the paper's) or "adamw"
+    optimizer: str = "adamw"  # "adamw" or "sgd" (momentum 0.9, the paper's)
     momentum: float = 0.9
-    schedule: str = "constant"  # "constant" (the paper's) or "cosine" (to zero at --steps)
-    warmup: int = 0  # steps of linear warm-up
+    schedule: str = "cosine"  # "cosine" (to zero at --steps) or "constant" (the paper's)
+    warmup: int = 200  # steps of linear warm-up (at most a tenth of the run's steps)
     weight_decay: float = 1e-4
     clip: float = 10.0
     workers: int = 0
@@ -105,12 +107,14 @@ def make_optimizer(args: TrainArgs, params: Iterable[torch.nn.Parameter]) -> tor
 
 
 def lr_factor(args: TrainArgs, step: int) -> float:
-    """Multiplier of --lr at `step` (0-based): linear warm-up, then constant or cosine."""
-    if args.warmup > 0 and step < args.warmup:
-        return (step + 1) / args.warmup
+    """Multiplier of --lr at `step` (0-based): linear warm-up (at most a tenth of the steps, so
+    a short run is not all warm-up), then constant or cosine."""
+    warmup = min(args.warmup, args.steps // 10)
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
     if args.schedule == "cosine":
-        span = max(1, args.steps - args.warmup)
-        return 0.5 * (1 + math.cos(math.pi * min(1.0, (step - args.warmup) / span)))
+        span = max(1, args.steps - warmup)
+        return 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warmup) / span)))
     if args.schedule != "constant":
         raise TrainError(f"unknown schedule {args.schedule!r}; one of constant, cosine")
     return 1.0
