@@ -20,7 +20,7 @@ from tcmodel.data import ShardDataset, collate
 from tcmodel.model.losses import pad_cat
 from tcmodel.model.poses import decompose
 from tcmodel.model.rotations import quaternion_to_matrix
-from tcmodel.model.table import box_rays, fit_tables, points, top_down
+from tcmodel.model.table import box_owners, box_rays, scene, top_down
 from tcmodel.model.table_geometry import TableGeometry
 
 THICKNESS = [0.0, 0.008, 0.015, 0.03, 1.0]  # m: bins of a part's height above the table
@@ -28,10 +28,10 @@ THICKNESS = [0.0, 0.008, 0.015, 0.03, 1.0]  # m: bins of a part's height above t
 
 def thickness(batch, depth_scale: float) -> torch.Tensor:
     """(N,) each part's height: the 98th percentile of the middle of its top-down map."""
-    xyz = points(batch.parts, batch.views.parts_K, batch.views.parts_table, depth_scale)
-    tables = fit_tables(xyz)
+    view = scene(batch.parts, batch.views.parts_K, batch.views.parts_table, depth_scale)
+    xyz, tables = view.xyz, view.tables
     boxes = [t["part_boxes"] for t in batch.targets]
-    owner = torch.cat([torch.full((len(b),), k) for k, b in enumerate(boxes)])
+    owner = box_owners(boxes)
     centres = tables.under(box_rays(torch.cat(boxes), batch.views.parts_K[owner]), owner)
     maps = top_down(
         xyz, tables.heights(xyz), tables, owner, centres, torch.zeros(len(owner)), 0.32, 48

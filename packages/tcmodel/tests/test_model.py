@@ -175,16 +175,17 @@ def test_paper_preset_is_resnet101_with_a_depth_stem():
 def test_metric_square_rois_mean_the_same_at_any_distance(samples):
     """A metric square is sr_part_m at the depth of the table under the box: twice as far, half
     the pixels; at the samples' own camera, about the paper's 200 px at 640 wide."""
-    from tcmodel.model.table import pixels_per_metre
+    from tcmodel.model.table import pixels_per_metre, scene
 
     cfg = model_config("tc-grcnn-sr", "small")
     assert cfg.sr_units == "metres"
     model = TCGRCNN(cfg)
     b = batch(samples, cfg, n=1)
     box = [b.targets[0]["part_boxes"][:1]]
-    near = pixels_per_metre(b.parts, b.views.parts_K, b.views.parts_table, box, cfg.depth_scale)
+    K, table = b.views.parts_K, b.views.parts_table
+    near = pixels_per_metre(scene(b.parts, K, table, cfg.depth_scale), K, box)
     # the same table twice as far (the heights above it kept in metres)
-    far = pixels_per_metre(b.parts, b.views.parts_K, b.views.parts_table * 2, box, cfg.depth_scale)
+    far = pixels_per_metre(scene(b.parts, K, table * 2, cfg.depth_scale), K, box)
     side = model.rois.regions(box[0], "part", near[0])[0]
     side = float(side[2] - side[0])
     assert side == pytest.approx(float(near[0][0]) * cfg.sr_part_m)

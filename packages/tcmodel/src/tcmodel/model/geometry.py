@@ -32,6 +32,7 @@ from torch import Tensor, nn
 
 from ..config import ModelConfig
 from .rotations import matrix_to_quaternion, rot_z, rotation_from_6d
+from .table import box_owners
 from .trunk import norm_layer
 
 if TYPE_CHECKING:
@@ -60,12 +61,7 @@ def crops(images: Tensor, boxes: list[Tensor], side: float, angles: Tensor | Non
     given: output offset o samples the image at centre + Rot(angle) o. Outside reads 0 (table
     level)."""
     h, w = images.shape[-2:]
-    owner = torch.cat(
-        [
-            torch.full((len(b),), k, dtype=torch.long, device=images.device)
-            for k, b in enumerate(boxes)
-        ]
-    )
+    owner = box_owners(boxes)
     b = torch.cat(boxes)
     c = (b[:, :2] + b[:, 2:]) / 2  # continuous coordinates: pixel i spans [i, i + 1)
     if angles is None:

@@ -109,19 +109,41 @@ def fit_tables(xyz: Tensor) -> Tables:
     return Tables(normal, origin, frames)
 
 
-@torch.no_grad()
-def pixels_per_metre(
-    images: Tensor, K: Tensor, table: Tensor, boxes: list[Tensor], depth_scale: float
-) -> list[Tensor]:
-    """Per image, each box's pixels per metre at the depth of the table under its centre."""
-    tables = fit_tables(points(images, K, table, depth_scale))
-    owner = torch.cat(
-        [
-            torch.full((len(b),), k, dtype=torch.long, device=images.device)
-            for k, b in enumerate(boxes)
-        ]
+def box_owners(boxes: list[Tensor]) -> Tensor:
+    """Per-image (n, 4) boxes -> (sum n,) the image each box belongs to."""
+    return torch.cat(
+        [torch.full((len(b),), k, dtype=torch.long, device=b.device) for k, b in enumerate(boxes)]
     )
-    under = tables.under(box_rays(torch.cat(boxes), K[owner]), owner)
+
+
+@dataclass
+class Scene:
+    """One batch of images back in metres: every pixel's camera-frame point and the table."""
+
+    xyz: Tensor  # (B, h, w, 3)
+    tables: Tables
+
+
+@torch.no_grad()
+def scene(images: Tensor, K: Tensor, table: Tensor, depth_scale: float) -> Scene:
+    xyz = points(images, K, table, depth_scale)
+    return Scene(xyz, fit_tables(xyz))
+
+
+def scenes(tool: Tensor, parts: Tensor, views: Views, depth_scale: float) -> tuple[Scene, Scene]:
+    """The tool images' and the parts images' scenes: the metric square RoIs and the table-frame
+    geometry branch both read them, so a forward fits each table once."""
+    return (
+        scene(tool, views.tool_K, views.tool_table, depth_scale),
+        scene(parts, views.parts_K, views.parts_table, depth_scale),
+    )
+
+
+@torch.no_grad()
+def pixels_per_metre(scene: Scene, K: Tensor, boxes: list[Tensor]) -> list[Tensor]:
+    """Per image, each box's pixels per metre at the depth of the table under its centre."""
+    owner = box_owners(boxes)
+    under = scene.tables.under(box_rays(torch.cat(boxes), K[owner]), owner)
     scale = K[owner, 0, 0] / under[:, 2].clamp(min=1e-3)
     return list(scale.split([len(b) for b in boxes]))
 

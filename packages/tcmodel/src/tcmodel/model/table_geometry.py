@@ -14,6 +14,7 @@ are turned with it, which in the table frame is exact.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ from ..config import ModelConfig
 from .geometry import CROP, CropNet, ObjectGeometry
 from .poses import CLASSES, ENDS, axis_angle, compose, decompose, end_of, yaw_of
 from .rotations import rot_z
-from .table import Views, box_rays, fit_tables, points, top_down
+from .table import Scene, Views, box_owners, box_rays, scenes, top_down
 
 # metres: each crop also goes in as "higher than this" masks, one channel a level. Normalisation
 # layers take out a crop's overall scale, and with it how tall a part is, which is what tells the
@@ -50,6 +51,17 @@ class Poses:
     side: float  # metres
     axis: Tensor | None = None  # (N, 2) the first look's (cos 2a, sin 2a) of the heading
     axis_frames: Tensor | None = None  # (N, 3, 3) camera_from_crop of that first look
+
+    def subset(self, keep: Tensor) -> Poses:
+        """The objects where `keep` (N,) is True."""
+        return dataclasses.replace(
+            self,
+            **{
+                f.name: getattr(self, f.name)[keep]
+                for f in dataclasses.fields(self)
+                if isinstance(getattr(self, f.name), Tensor)
+            },
+        )
 
     def answer(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """The top class's (N, 3, 3) camera-frame rotations, and that class (face, end) and
@@ -104,24 +116,17 @@ class TableGeometry(nn.Module):
     def read(
         self,
         nets: tuple[CropNet, CropNet],
-        images: Tensor,
+        view: Scene,
         K: Tensor,
-        table: Tensor,
         boxes: list[Tensor],
         side: float,
         attach: bool,
     ) -> Poses:
-        xyz = points(images, K, table, self.depth_scale)
-        tables = fit_tables(xyz)
+        xyz, tables = view.xyz, view.tables
         heights = tables.heights(xyz) / self.depth_scale
-        owner = torch.cat(
-            [
-                torch.full((len(b),), k, dtype=torch.long, device=images.device)
-                for k, b in enumerate(boxes)
-            ]
-        )
+        owner = box_owners(boxes)
         centres = tables.under(box_rays(torch.cat(boxes), K[owner]), owner)
-        angles = torch.zeros(len(owner), device=images.device, dtype=images.dtype)
+        angles = torch.zeros(len(owner), device=xyz.device, dtype=xyz.dtype)
         if self.training:
             angles = torch.rand_like(angles) * (2 * math.pi)
         # a first look finds the heading modulo a half turn; the second reads a crop turned onto
@@ -157,26 +162,27 @@ class TableGeometry(nn.Module):
         tool_boxes: list[Tensor],
         part_boxes: list[Tensor],
         views: Views | None,
+        seen: tuple[Scene, Scene] | None = None,
     ) -> ObjectGeometry:
+        """`seen`: the images' (tool, parts) `scenes`, when the caller has them already."""
         if views is None:
             raise ValueError(
                 "the table-frame geometry branch needs the camera (views): "
                 "pass the sample's camera to predict()"
             )
+        tool_scene, part_scene = seen or scenes(tool_images, part_images, views, self.depth_scale)
         parts = self.read(
             (self.part_axis, self.part_net),
-            part_images,
+            part_scene,
             views.parts_K,
-            views.parts_table,
             part_boxes,
             self.part_side,
             True,
         )
         tool = self.read(
             (self.tool_axis, self.tool_net),
-            tool_images,
+            tool_scene,
             views.tool_K,
-            views.tool_table,
             tool_boxes,
             self.tool_side,
             False,
@@ -245,18 +251,7 @@ def table_losses(
     if not bool(has.any()):  # no part with a label: keep the part outputs in the graph for DDP
         zero = (parts.logits.sum() + parts.doubled.sum() + parts.tilt.sum()) * 0.0
         return zero + parts.attach.sum() * 0.0, tool_loss + zero
-    sub = Poses(
-        parts.logits[has],
-        parts.doubled[has],
-        parts.tilt[has],
-        parts.attach[has],
-        parts.frames[has],
-        parts.centres[has],
-        parts.K[has],
-        parts.side,
-        None if parts.axis is None else parts.axis[has],
-        None if parts.axis_frames is None else parts.axis_frames[has],
-    )
+    sub = parts.subset(has)
     rot_cost, face, end, yaw = pose_costs(sub, obj_q_matrices[has])
     assert sub.attach is not None
     offset = (obj_xyz[has] - sub.centres[:, None])[..., None]  # (n, E, 3, 1) camera frame

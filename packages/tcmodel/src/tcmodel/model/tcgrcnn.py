@@ -19,7 +19,7 @@ from .pairs import PairFeatures, enumerate_pairs, segment_log_softmax
 from .pyramid import Pyramid
 from .rois import RoIs
 from .rpn import build_rpn
-from .table import Views, pixels_per_metre
+from .table import Views, pixels_per_metre, scenes
 from .table_geometry import TableGeometry
 from .targets import false_parts, jitter_boxes, with_false_parts
 from .trunk import Trunk
@@ -172,13 +172,13 @@ class TCGRCNN(nn.Module):
         images."""
         b = len(tool_boxes)
         device = features.device
-        tool_scale = part_scale = None
+        tool_scale = part_scale = seen = None
         if self.rois.square and self.rois.metric:
             if views is None:
                 raise ValueError("metric square RoIs need the camera (views)")
-            d = self.cfg.depth_scale
-            tool_scale = pixels_per_metre(tool, views.tool_K, views.tool_table, tool_boxes, d)
-            part_scale = pixels_per_metre(parts, views.parts_K, views.parts_table, part_boxes, d)
+            seen = scenes(tool, parts, views, self.cfg.depth_scale)
+            tool_scale = pixels_per_metre(seen[0], views.tool_K, tool_boxes)
+            part_scale = pixels_per_metre(seen[1], views.parts_K, part_boxes)
         tool_pooled, _ = self.rois(features[:b], tool_boxes, "tool", tool_scale)
         part_pooled, part_rois = self.rois(features[b:], part_boxes, "part", part_scale)
         counts = [len(p) for p in part_boxes]
@@ -187,7 +187,7 @@ class TCGRCNN(nn.Module):
         out = self.heads(self.relation(phi, owner))
         objects = None
         if isinstance(self.geometry, TableGeometry):
-            objects = self.geometry(tool, parts, tool_boxes, part_boxes, views)
+            objects = self.geometry(tool, parts, tool_boxes, part_boxes, views, seen)
         elif self.geometry is not None:
             objects = self.geometry(tool, parts, tool_boxes, part_boxes)
         if objects is not None:
