@@ -15,6 +15,19 @@ from .arguments import OutputError, check_writable, device_name, device_or_auto,
 from .config import GEOMETRIES, PRESETS, VARIANTS, ConfigError
 
 
+def model_overrides(args: argparse.Namespace) -> dict[str, object]:
+    """The model config fields that `tcmodel train`'s flags set; another geometry than the
+    table frame's turns the pairs' shape term off unless asked for (then the config refuses)."""
+    out: dict[str, object] = {}
+    if args.geometry:
+        out["geometry"] = args.geometry
+    if args.pair_shape is not None:
+        out["pair_shape"] = args.pair_shape
+    elif args.geometry not in (None, "table"):
+        out["pair_shape"] = False
+    return out
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a model on shards")
     p.add_argument("--shards", required=True, nargs="+", help="shard files, directories or globs")
@@ -26,6 +39,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         choices=list(GEOMETRIES),
         help="where rotations and attach points come from (docs/model.md); "
         "default: the config's, the table-frame branch",
+    )
+    p.add_argument(
+        "--pair-shape",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="add the table-frame branch's shape term to each pair's fitness (default: on "
+        "with the table-frame branch, which it needs)",
     )
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch-size", type=int, default=4)
@@ -86,7 +106,7 @@ def _train(args: argparse.Namespace) -> int:
             allow_incomplete=args.allow_incomplete,
             device=args.device,
             progress=not args.no_progress,
-            model_overrides={"geometry": args.geometry} if args.geometry else {},
+            model_overrides=model_overrides(args),
         )
     )
     if summary.get("rank") in (None, 0):

@@ -103,6 +103,8 @@ class ModelConfig:
     geometry_tool: float = 360.0
     table_part: float = 0.32  # metres: sides of the table-frame branch's top-down crops
     table_tool: float = 0.5
+    # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
+    pair_shape: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -116,6 +118,11 @@ class ModelConfig:
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
         if self.geometry not in GEOMETRIES:
             raise ConfigError(f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}")
+        if self.pair_shape and self.geometry != "table":
+            raise ConfigError(
+                f"pair_shape reads the table-frame branch: it needs geometry 'table', not "
+                f"{self.geometry!r} (set pair_shape false)"
+            )
         if self.sr_units not in ("metres", "pixels"):
             raise ConfigError(f"unknown sr_units {self.sr_units!r}; one of metres, pixels")
         if self.features not in ("fpn", "single"):
@@ -164,6 +171,7 @@ class ModelConfig:
         kw.setdefault("detector_heads", "shared")  # and before the tool's own heads
         kw.setdefault("box_sampling", 2)
         kw.setdefault("sr_units", "pixels")  # and before metric squares
+        kw.setdefault("pair_shape", False)  # and before the pairs' shape term
         return cls(**kw)
 
 

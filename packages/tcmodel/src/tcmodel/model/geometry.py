@@ -138,6 +138,12 @@ class CropNet(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.mlp(self.features(x))
 
+    def embed(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """(output, the hidden vector before the last layer): what the crop looks like, for
+        another head to read."""
+        hidden = self.mlp[:-1](self.features(x))
+        return self.mlp[-1](hidden), hidden
+
 
 HYPOTHESES = 4  # per object: a part's heading, end and roll are ambiguous at a glance
 

@@ -51,6 +51,7 @@ class Poses:
     side: float  # metres
     axis: Tensor | None = None  # (N, 2) the first look's (cos 2a, sin 2a) of the heading
     axis_frames: Tensor | None = None  # (N, 3, 3) camera_from_crop of that first look
+    embedding: Tensor | None = None  # (N, D) the second look's hidden vector: the object's shape
 
     def subset(self, keep: Tensor) -> Poses:
         """The objects where `keep` (N,) is True."""
@@ -110,8 +111,9 @@ class TableGeometry(nn.Module):
                 net.mlp[-1].weight.mul_(0.01)
                 net.mlp[-1].bias.zero_()
 
-    def look(self, maps: Tensor, net: CropNet) -> Tensor:
-        return net(torch.cat([maps, (maps > self.levels.view(1, -1, 1, 1)).to(maps)], 1))
+    def look(self, maps: Tensor, net: CropNet) -> tuple[Tensor, Tensor]:
+        """(answers, hidden vector) of `net` on height maps and their "higher than" masks."""
+        return net.embed(torch.cat([maps, (maps > self.levels.view(1, -1, 1, 1)).to(maps)], 1))
 
     def read(
         self,
@@ -131,14 +133,14 @@ class TableGeometry(nn.Module):
             angles = torch.rand_like(angles) * (2 * math.pi)
         # a first look finds the heading modulo a half turn; the second reads a crop turned onto
         # it, so that face and end are told apart on a part lying along the crop's x axis
-        axis = self.look(
+        axis, _ = self.look(
             top_down(xyz, heights, tables, owner, centres, angles, side, CROP), nets[0]
         )
         turned = angles + axis_angle(axis.detach())
         if self.training:  # the first look is a few degrees off: the second learns to correct it
             turned = turned + torch.randn_like(turned) * AXIS_NOISE
         maps = top_down(xyz, heights, tables, owner, centres, turned, side, CROP)
-        out = self.look(maps, nets[1])
+        out, embedding = self.look(maps, nets[1])
         n = len(out)
         widths = list(WIDTHS.values()) + ([ATTACH] if attach else [])
         logits, doubled, tilt, *rest = out.split(widths, -1)
@@ -153,6 +155,7 @@ class TableGeometry(nn.Module):
             side,
             axis,
             tables.frames[owner] @ rot_z(angles),
+            embedding,
         )
 
     def forward(

@@ -19,6 +19,7 @@ from .pairs import PairFeatures, enumerate_pairs, segment_log_softmax
 from .pyramid import Pyramid
 from .rois import RoIs
 from .rpn import build_rpn
+from .shape_pairs import ShapePairs
 from .table import Views, pixels_per_metre, scenes
 from .table_geometry import TableGeometry
 from .targets import false_parts, jitter_boxes, with_false_parts
@@ -28,6 +29,7 @@ from .trunk import Trunk
 # fitness loss
 GEOMETRY_WEIGHTS = {"attach": 4.0, "quaternion": 1.0}
 GEOMETRY_BRANCHES: dict[str, type[nn.Module]] = {"table": TableGeometry, "crop": GeometryBranch}
+SHAPE_DIM = 256  # the table-frame branch's hidden vector per object
 
 
 class TCGRCNN(nn.Module):
@@ -36,9 +38,10 @@ class TCGRCNN(nn.Module):
     The stages are the paper's Fig. 3, each a module: `trunk`, `pyramid` (the FPN), `rpn`,
     `box_head` (Faster R-CNN's box stage), `detector`, `rois`, `pair_features`, `relation`
     (GGNN, or none for TC-RCNN) and `heads`; `criterion` computes the pair branch's losses. The
-    four variants differ only in `rois` (square or original) and `relation`. With
-    `cfg.geometry == "crop"` the `geometry` branch (a CNN on each object's depth crop) gives the
-    rotations and attach points, else the heads do.
+    four variants differ only in `rois` (square or original) and `relation`. The `geometry`
+    branch (the table frame's, or the image plane's `crop`) gives the rotations and attach points
+    where there is one, else the heads do; with `cfg.pair_shape` the table-frame branch's shape
+    vectors add `pair_shape`'s term to every pair's fitness logit.
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -59,6 +62,7 @@ class TCGRCNN(nn.Module):
         self.relation = build_relation(cfg, self.pair_features.out_features)
         self.heads = Heads(self.relation.out_features, geometry=cfg.geometry == "heads")
         self.geometry = GEOMETRY_BRANCHES[cfg.geometry](cfg) if cfg.geometry != "heads" else None
+        self.pair_shape = ShapePairs(SHAPE_DIM) if cfg.pair_shape else None
         self.criterion = Criterion(**GEOMETRY_WEIGHTS) if self.geometry else Criterion()
 
     @property
@@ -185,11 +189,18 @@ class TCGRCNN(nn.Module):
         pairs, owner = enumerate_pairs(counts, device=device)
         phi = self.pair_features(part_pooled, tool_pooled, counts, pairs, owner)
         out = self.heads(self.relation(phi, owner))
+        logits = out.logits
         objects = None
         if isinstance(self.geometry, TableGeometry):
             objects = self.geometry(tool, parts, tool_boxes, part_boxes, views, seen)
         elif self.geometry is not None:
             objects = self.geometry(tool, parts, tool_boxes, part_boxes)
+        if self.pair_shape is not None:
+            assert objects is not None and objects.part_poses is not None
+            assert objects.tool_poses is not None
+            part_shape, tool_shape = objects.part_poses.embedding, objects.tool_poses.embedding
+            assert part_shape is not None and tool_shape is not None
+            logits = logits + self.pair_shape(part_shape, tool_shape, pairs, owner, counts)
         if objects is not None:
             attach_uv, scale, quaternions = assemble(objects, pairs, owner, counts)
         else:
@@ -208,8 +219,8 @@ class TCGRCNN(nn.Module):
             part_scores=part_scores,
             pairs=pairs,
             owner=owner,
-            logits=out.logits,
-            scores=segment_log_softmax(out.logits, owner).exp(),
+            logits=logits,
+            scores=segment_log_softmax(logits, owner).exp(),
             attach_uv=attach_uv,
             attach_scale=scale,
             quaternions=quaternions,
