@@ -73,10 +73,17 @@ def main() -> None:
     p.add_argument("--out", default=None, help="save the branch's state dict here")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--geometry", default="table", choices=sorted(GEOMETRY_BRANCHES))
+    p.add_argument("--table-width", type=int, default=32, help="the table-frame CNNs' width")
     a = p.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(1)
-    cfg = model_config("tc-grcnn-sr", "small", geometry=a.geometry)
+    cfg = model_config(
+        "tc-grcnn-sr",
+        "small",
+        geometry=a.geometry,
+        table_width=a.table_width,
+        pair_shape=a.geometry == "table",
+    )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)
     criterion = Criterion(**GEOMETRY_WEIGHTS)
 

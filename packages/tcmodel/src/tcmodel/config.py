@@ -103,6 +103,7 @@ class ModelConfig:
     geometry_tool: float = 360.0
     table_part: float = 0.32  # metres: sides of the table-frame branch's top-down crops
     table_tool: float = 0.5
+    table_width: int = 32  # channels of the table-frame branch's first convolutions
     # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
     pair_shape: bool = True
     extra: dict[str, Any] = field(default_factory=dict)

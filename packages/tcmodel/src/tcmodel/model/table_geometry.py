@@ -99,10 +99,11 @@ class TableGeometry(nn.Module):
         self.part_side, self.tool_side = cfg.table_part, cfg.table_tool
         pose = sum(WIDTHS.values())
         channels = 1 + len(HEIGHT_LEVELS)
-        self.part_net = CropNet(pose + ATTACH, cfg.norm, channels=channels)
-        self.tool_net = CropNet(pose, cfg.norm, channels=channels)
-        self.part_axis = CropNet(2, cfg.norm, channels=channels)
-        self.tool_axis = CropNet(2, cfg.norm, channels=channels)
+        width = cfg.table_width
+        self.part_net = CropNet(pose + ATTACH, cfg.norm, width=width, channels=channels)
+        self.tool_net = CropNet(pose, cfg.norm, width=width, channels=channels)
+        self.part_axis = CropNet(2, cfg.norm, width=width, channels=channels)
+        self.tool_axis = CropNet(2, cfg.norm, width=width, channels=channels)
         self.register_buffer(
             "levels", torch.tensor(HEIGHT_LEVELS) / cfg.depth_scale, persistent=False
         )
