@@ -241,3 +241,13 @@ def test_a_table_frame_model_asks_for_the_camera(batch):
         predictor.predict(sample.tool_depth, sample.parts_depth, None)
     result = predictor.predict(sample.tool_depth, sample.parts_depth, sample.camera)
     assert result.prediction.quaternions.shape[-1] == 4
+
+
+def test_the_branch_width_is_the_configs():
+    """`table_width` sets every table-frame CNN's width (the capacity measurement's knob), and
+    the shape vector the pairs read keeps its size."""
+    for width in (8, 64):
+        branch = TableGeometry(model_config("tc-grcnn-sr", "tiny", table_width=width))
+        for net in (branch.part_net, branch.tool_net, branch.part_axis, branch.tool_axis):
+            assert net.features[0].out_channels == width
+            assert net.mlp[-1].in_features == 256
