@@ -18,10 +18,9 @@ from pathlib import Path
 
 import torch
 from tcmodel.config import model_config
-from tcmodel.data import ShardDataset
 from tcmodel.evaluate import evaluate, iter_samples
 from tcmodel.predict import load
-from tcmodel.synthetic import MemoryReader
+from tcmodel.synthetic import memory_dataset
 from tcmodel.train import TrainArgs, train
 
 
@@ -50,16 +49,7 @@ def main() -> None:
     samples = list(iter_samples(a.shard))
     extra = overrides(a.set)
     cfg = model_config("tc-grcnn-sr", "tiny", **extra)
-    reader = MemoryReader(samples)
-    ds = ShardDataset(
-        None,
-        cfg.input_size,
-        cfg.depth_scale,
-        buffer=16,
-        seed=0,
-        reader=lambda _: reader,
-        paths=[Path("memory")],
-    )
+    ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale)
     args = TrainArgs(
         shards=None,
         out=a.out,

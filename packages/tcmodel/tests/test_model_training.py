@@ -9,8 +9,7 @@ from pathlib import Path
 import pytest
 from tcmodel.checkpoint import CheckpointError
 from tcmodel.config import model_config
-from tcmodel.data import ShardDataset
-from tcmodel.synthetic import MemoryReader, make_sample
+from tcmodel.synthetic import make_sample, memory_dataset
 from tcmodel.train import TrainArgs, train
 
 
@@ -19,16 +18,7 @@ def overfit(samples, out: Path, steps: int, val_every: int, **overrides) -> tupl
     `samples` alone (AdamW, cosine, batch 4): the run's summary, whose best validation ATS is on
     those same samples, and its seconds."""
     cfg = model_config("tc-grcnn-sr", "tiny")
-    reader = MemoryReader(samples)
-    ds = ShardDataset(
-        None,
-        cfg.input_size,
-        cfg.depth_scale,
-        buffer=16,
-        seed=0,
-        reader=lambda _: reader,
-        paths=[Path("memory")],
-    )
+    ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale)
     args = TrainArgs(
         shards=None,
         out=out,

@@ -8,10 +8,13 @@ is: the right pair matches the tool's sizes and heights, which only the depth sh
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from tcgen import Camera, PairLabel, PartLabel, Pose, Sample, ToolLabel
 from tcgen.sample import SCHEMA_VERSION
+
+from .data import ShardDataset
 
 # every part is a box about its pose: its three half turns map it onto itself
 BLOCK_SYMMETRY = {
@@ -193,3 +196,20 @@ class MemoryReader:
 
     def __getitem__(self, scene_index: int) -> Sample:
         return self._by_index[scene_index]
+
+
+def memory_dataset(
+    samples: list[Sample], input_size: tuple[int, int], depth_scale: float
+) -> ShardDataset:
+    """A training stream over `samples` held in memory, read as from a shard: what the overfit
+    test and its benchmark train on."""
+    reader = MemoryReader(samples)
+    return ShardDataset(
+        None,
+        input_size,
+        depth_scale,
+        buffer=16,
+        seed=0,
+        reader=lambda _: reader,
+        paths=[Path("memory")],
+    )
