@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..config import ModelConfig
+from .pairs import pair_rows
 from .rotations import matrix_to_quaternion, rot_z, rotation_from_6d
 from .table import box_owners
 from .trunk import norm_layer
@@ -255,8 +256,7 @@ def assemble(
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Per-object outputs -> (attach_uv (P, 2, 2), attach_scale (P, 2, 2), quaternions (P, 2, 4))
     of the pairs: part m's attach point, and R_tool R_m^T as a unit quaternion."""
-    first = torch.tensor([0, *counts], device=pairs.device).cumsum(0)[:-1]
-    index = first[owner][:, None] + pairs  # (P, 2) rows of the concatenated parts
+    index = pair_rows(pairs, owner, counts)
     uv = geometry.part_uv[index]
     r = geometry.tool_rotations[owner][:, None] @ geometry.part_rotations[index].transpose(-1, -2)
     side = geometry.part_side

@@ -26,6 +26,12 @@ def enumerate_pairs(counts: list[int], device: torch.device | None = None) -> tu
     return torch.cat(pairs), torch.cat(owner)
 
 
+def pair_rows(pairs: Tensor, owner: Tensor, counts: list[int]) -> Tensor:
+    """(P, 2) rows, in the samples' parts concatenated, of each pair's two parts."""
+    first = torch.tensor([0, *counts], device=pairs.device).cumsum(0)[:-1]
+    return first[owner][:, None] + pairs
+
+
 class PairFeatures(nn.Module):
     """Pooled part and tool features -> one vector per pair (phi(p_i) in equation (1))."""
 
@@ -38,9 +44,7 @@ class PairFeatures(nn.Module):
         self, parts: Tensor, tool: Tensor, counts: list[int], pairs: Tensor, owner: Tensor
     ) -> Tensor:
         """parts: (sum counts, C, 7, 7); tool: (B, C, 7, 7); pairs, owner from enumerate_pairs."""
-        offsets = torch.tensor([0, *counts], device=parts.device).cumsum(0)[:-1]
-        first = offsets[owner] + pairs[:, 0]
-        second = offsets[owner] + pairs[:, 1]
+        first, second = pair_rows(pairs, owner, counts).unbind(1)
         stacked = torch.cat([parts[first], parts[second], tool[owner]], dim=1)
         return self.layer4(stacked)
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from .pairs import pair_rows
+
 
 class ShapePairs(nn.Module):
     """Per-object shape vectors -> one fitness logit per pair, added to the pair branch's."""
@@ -31,8 +33,7 @@ class ShapePairs(nn.Module):
     ) -> Tensor:
         """parts (sum counts, D), tool (B, D); pairs (P, 2), owner (P,) from enumerate_pairs
         -> (P,) logits."""
-        first = torch.tensor([0, *counts], device=parts.device).cumsum(0)[:-1]
-        a, b = self.part(parts)[first[owner][:, None] + pairs].unbind(1)
+        a, b = self.part(parts)[pair_rows(pairs, owner, counts)].unbind(1)
         t = self.tool(tool)[owner]
         orders = torch.cat(
             [self.score(torch.cat([a, b, t], -1)), self.score(torch.cat([b, a, t], -1))], -1

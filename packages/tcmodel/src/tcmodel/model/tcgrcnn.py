@@ -15,7 +15,7 @@ from .ggnn import build_relation
 from .heads import Heads
 from .losses import Criterion
 from .output import TCOutput
-from .pairs import PairFeatures, enumerate_pairs, segment_log_softmax
+from .pairs import PairFeatures, enumerate_pairs, pair_rows, segment_log_softmax
 from .pyramid import Pyramid
 from .rois import RoIs
 from .rpn import build_rpn
@@ -206,8 +206,7 @@ class TCGRCNN(nn.Module):
         else:
             assert out.attach is not None and out.quaternions is not None
             # attach points are regressed in units of each part's RoI, about its box centre
-            first = torch.tensor([0, *counts], device=device).cumsum(0)[:-1]
-            index = first[owner][:, None] + pairs  # (P, 2) rows of the concatenated part boxes
+            index = pair_rows(pairs, owner, counts)
             boxes = torch.cat(part_boxes)[index]
             centre = (boxes[..., :2] + boxes[..., 2:]) / 2
             scale = (part_rois[index][..., 2:] - part_rois[index][..., :2]).clamp(min=1.0)
