@@ -43,9 +43,14 @@ demo: $(STAMP)
 	for i in 0 1 2 3; do $(VENV)/bin/tcrobot plan --shard $(DEMO_OUT)/shards --index $$i \
 		--out $(DEMO_OUT)/plan-$$i.json --picture $(DEMO_OUT)/plan-$$i.png || test $$? -eq 1; done
 	$(VENV)/bin/tcrobot sim --ckpt $(CHECKPOINT) --oracle --shards $(DEMO_OUT)/shards \
-		--out $(DEMO_OUT)/sim.json --workers 1
+		--out $(DEMO_OUT)/sim.json --workers 1 --pictures $(DEMO_OUT)/built
 	@echo "demo: 8 samples in $(DEMO_OUT)/shards; sample 0 drawn in $(DEMO_OUT)/preview.png;"
-	@echo "      the shipped model's plans for samples 0-3 in $(DEMO_OUT)/plan-*.png, executed in sim.md"
+	@echo "      the shipped model's plans for samples 0-3 in $(DEMO_OUT)/plan-*.png;"
+	@echo "      every plan executed in pybullet, each built tool beside its reference in $(DEMO_OUT)/built/"
+	@$(PY) -c "import json; r = json.load(open('$(DEMO_OUT)/sim.json'))['runs'][1]; \
+		built = [s for s in r['samples'] if s.get('success')]; \
+		print(f\"demo: the shipped model built {len(built)} of {r['total']['trials']} samples in simulation\" \
+		+ (f\"; one of them: {built[0]['picture']}\" if built else ''))"
 
 # the small shard under datasets/samples that the docs and quick tries use
 sample-shard: $(STAMP)

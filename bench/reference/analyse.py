@@ -6,7 +6,9 @@ picture of typical failures (docs/results.md).
 Every test sample is sorted into one outcome: `correct` (the top pair is the target pair),
 `tool missed` (no tool detection at IoU >= 0.5), `part missed` (one of the target's two parts
 has no detection at IoU >= 0.5, so no pair can be right), or `wrong pair` (both target parts
-were detected but another pair scored higher).
+were detected but another pair scored higher). With the simulation's report (`recipe.sh sim`
+writes `table2.json`, and its build pictures with `--pictures`), the correct ones are split
+again by whether the plan built the tool: `correct, not built` is where geometry failed.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from tcmodel.metrics import Prediction, SampleScore, score_sample
 from tcmodel.predict import load
 
 OUTCOMES = ("correct", "tool missed", "part missed", "wrong pair")
+SIM_OUTCOMES = ("correct, built", "correct, not built")
 GREEN, RED, WHITE = (60, 200, 60), (60, 60, 230), (255, 255, 255)
 
 
@@ -40,6 +43,19 @@ def outcome(score: SampleScore) -> str:
     if not score.target_found:
         return "part missed"
     return "wrong pair"
+
+
+def sim_rows(ref: Path) -> dict[tuple[str, int], dict]:
+    """The simulation's row of every (run folder, scene index), where `table2.json` exists."""
+    path = ref / "table2.json"
+    if not path.exists():
+        return {}
+    runs = json.loads(path.read_text())["runs"]
+    return {
+        (Path(run["source"]).parent.name, row["scene_index"]): row
+        for run in runs
+        for row in run["samples"]
+    }
 
 
 def smooth(values: list[float], window: int = 25) -> np.ndarray:
@@ -118,29 +134,44 @@ def main() -> None:
             shutil.copy(args.ref / v / "curves.png", args.out / f"{v}-curves.png")
 
     samples = list(iter_samples(args.ref / "data" / "test", args.limit))
+    sims = sim_rows(args.ref)
     summary: dict[str, dict] = {}
     drawn: dict[str, list[np.ndarray]] = {"part missed": [], "wrong pair": []}
+    not_built: list[str] = []  # build pictures of right pairs the geometry failed
     for v in args.variants:
         model = load(args.ref / v / "last.pt")
         counts: Counter = Counter()
         by_parts: dict[str, Counter] = {}
         for sample in samples:
             prediction = model.predict_sample(sample).prediction
-            kind = outcome(score_sample(prediction, sample))
-            counts[kind] += 1
-            by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
-            if v == args.picture_of and kind in drawn and len(drawn[kind]) < args.rows:
-                drawn[kind].append(panel(sample, prediction, kind))
+            kinds = [outcome(score_sample(prediction, sample))]
+            sim = sims.get((v, sample.scene_index))
+            if kinds[0] == "correct" and sim is not None:
+                kinds.append(SIM_OUTCOMES[0] if sim.get("success") else SIM_OUTCOMES[1])
+                if kinds[1] == SIM_OUTCOMES[1] and v == args.picture_of and "picture" in sim:
+                    not_built.append(sim["picture"])
+            for kind in kinds:
+                counts[kind] += 1
+                by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
+            if v == args.picture_of and kinds[0] in drawn and len(drawn[kinds[0]]) < args.rows:
+                drawn[kinds[0]].append(panel(sample, prediction, kinds[0]))
+        kinds_seen = OUTCOMES + (SIM_OUTCOMES if sims else ())
         summary[v] = {
-            "outcomes": {k: counts[k] for k in OUTCOMES},
-            "by_parts": {n: {k: c[k] for k in OUTCOMES} for n, c in sorted(by_parts.items())},
+            "outcomes": {k: counts[k] for k in kinds_seen},
+            "by_parts": {n: {k: c[k] for k in kinds_seen} for n, c in sorted(by_parts.items())},
         }
-        print(PAPER_NAMES[v], {k: counts[k] for k in OUTCOMES})
+        print(PAPER_NAMES[v], {k: counts[k] for k in kinds_seen})
     (args.out / "failures.json").write_text(json.dumps(summary, indent=2) + "\n")
     rows = drawn["wrong pair"] + drawn["part missed"]
     if rows:
         picture = args.out / "failures.jpg"  # a photo-like picture: JPEG keeps it small
         cv2.imwrite(str(picture), np.vstack(rows), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    if not_built:
+        builds = [cv2.imread(p) for p in not_built[: 2 * args.rows]]
+        if len(builds) % 2:  # two to a row
+            builds.append(np.zeros_like(builds[0]))
+        grid = np.vstack([np.hstack(builds[k : k + 2]) for k in range(0, len(builds), 2)])
+        cv2.imwrite(str(args.out / "not-built.png"), grid)
 
 
 if __name__ == "__main__":

@@ -2,10 +2,11 @@
 # The reference runs of docs/results.md, stage by stage: the data, all four variants trained on
 # the same data for the same steps, their Table I and Table II, the checkpoint we ship.
 #
-#   bench/reference/recipe.sh data            # train 8,000 / val 100 / test 500 samples
+#   bench/reference/recipe.sh data            # train 2,000 / val 100 / test 500 samples
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
-#   bench/reference/recipe.sh eval            # Table I  -> $REF/table1.{json,md}
+#   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) again with seeds 1 and 2
+#   bench/reference/recipe.sh eval            # Table I  -> $REF/table1{,_gt}.{json,md}
 #   bench/reference/recipe.sh sim             # Table II -> $REF/table2.{json,md}
 #   bench/reference/recipe.sh ship            # the best variant -> datasets/checkpoints/
 #
@@ -16,20 +17,21 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 BIN=${BIN:-.venv/bin}
 REF=${REF:-runs/reference}
-STEPS=${STEPS:-8000}
+STEPS=${STEPS:-3000}
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
+SEEDS=${SEEDS:-"1 2"}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
 # AdamW with a cosine schedule rather than the paper's constant SGD (momentum 0.9, lr 0.001):
 # from scratch and with 1/15 of the paper's 120,000 steps it learns faster (docs/model.md)
-TRAIN=(--preset small --steps "$STEPS" --batch-size 2 --optimizer adamw --lr 0.001
+TRAIN=(--preset small --steps "$STEPS" --batch-size 4 --optimizer adamw --lr 0.001
        --schedule cosine --warmup 200 --val "$REF/data/val" --val-every 1000 --val-samples 100
-       --ckpt-every 250 --log-every 20 --seed 0 --no-progress)
+       --ckpt-every 250 --log-every 50 --no-progress)
 
 stage=${1:?usage: recipe.sh data|train|eval|sim|ship [--resume]}
 shift
 case "$stage" in
 data)
-    "$BIN/tcgen" shard --n 8000 --seed 10000 --out "$REF/data/train" "${GEN[@]}"
+    "$BIN/tcgen" shard --n 2000 --seed 10000 --out "$REF/data/train" "${GEN[@]}"
     "$BIN/tcgen" shard --n 100 --seed 20000 --out "$REF/data/val" "${GEN[@]}"
     "$BIN/tcgen" shard --n 500 --seed 30000 --out "$REF/data/test" "${GEN[@]}"
     ;;
@@ -38,21 +40,43 @@ train)
     # machine, and the four finish together
     for v in $VARIANTS; do
         OMP_NUM_THREADS=1 "$BIN/tcmodel" train --shards "$REF/data/train" --out "$REF/$v" \
-            --variant "$v" "${TRAIN[@]}" "$@" > "$REF/$v.log" 2>&1 &
+            --variant "$v" --seed 0 "${TRAIN[@]}" "$@" > "$REF/$v.log" 2>&1 &
+    done
+    wait
+    ;;
+seeds)
+    # the spread between seeds that the ablation's differences are read against; seed 0 is
+    # the train stage's tc-grcnn-sr
+    for s in $SEEDS; do
+        OMP_NUM_THREADS=1 "$BIN/tcmodel" train --shards "$REF/data/train" \
+            --out "$REF/tc-grcnn-sr-seed$s" --variant tc-grcnn-sr --seed "$s" "${TRAIN[@]}" "$@" \
+            > "$REF/tc-grcnn-sr-seed$s.log" 2>&1 &
     done
     wait
     ;;
 eval)
+    # Table I on the model's own boxes and on the labels' (pair choice and geometry alone),
+    # and the seed study's runs the same two ways
     ckpts=()
     for v in $VARIANTS; do ckpts+=("$REF/$v/last.pt"); done
-    OMP_NUM_THREADS=1 "$BIN/tcmodel" eval --shards "$REF/data/test" --ckpt "${ckpts[@]}" \
-        --out "$REF/table1.json"
+    seeds=("$REF/tc-grcnn-sr/last.pt")
+    for s in $SEEDS; do seeds+=("$REF/tc-grcnn-sr-seed$s/last.pt"); done
+    for gt in "" _gt; do
+        flag=()
+        [ -n "$gt" ] && flag=(--gt-boxes)
+        OMP_NUM_THREADS=1 "$BIN/tcmodel" eval --shards "$REF/data/test" --ckpt "${ckpts[@]}" \
+            --out "$REF/table1$gt.json" "${flag[@]}"
+        OMP_NUM_THREADS=1 "$BIN/tcmodel" eval --shards "$REF/data/test" --ckpt "${seeds[@]}" \
+            --out "$REF/seeds$gt.json" "${flag[@]}"
+    done
     ;;
 sim)
+    # Table II, the oracle and every run, the seed study's included
     args=(--oracle)
     for v in $VARIANTS; do args+=(--ckpt "$REF/$v/last.pt"); done
+    for s in $SEEDS; do args+=(--ckpt "$REF/tc-grcnn-sr-seed$s/last.pt"); done
     OMP_NUM_THREADS=1 "$BIN/tcrobot" sim "${args[@]}" --shards "$REF/data/test" \
-        --out "$REF/table2.json"
+        --out "$REF/table2.json" --workers "${WORKERS:-2}" --pictures "$REF/built"
     ;;
 ship)
     # the exported file itself (float16 weights) is what eval.json scores

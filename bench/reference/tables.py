@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/reference/tables.py --ref runs/reference [--figures docs/images/results]
 
-Reads `table1.json` (`recipe.sh eval`), `table2.json` (`recipe.sh sim`) and, if present,
+Reads `table1.json` and `table1_gt.json` (`recipe.sh eval`), `table2.json` (`recipe.sh sim`),
+the seed study's `seeds.json` and `seeds_gt.json` (`recipe.sh eval`) and, if present,
 `failures.json` (`analyse.py`); prints the tables.
 """
 
@@ -34,20 +35,24 @@ PAPER_TABLE2 = {
 ORDER = ("tc-rcnn-or", "tc-grcnn-or", "tc-rcnn-sr", "tc-grcnn-sr")  # the paper's row order
 
 
-def table1(reports: list[dict], width: int) -> str:
-    """Ours and the paper's, row by row; APE also as a fraction of the image width, because the
-    paper's 5.15 px are at 640 px and ours at `width`."""
+def table1(reports: list[dict], gt_reports: list[dict], width: int) -> str:
+    """Ours and the paper's, row by row, and two column groups the paper does not have: the
+    symmetry-aware rotation error, and the pair choice and geometry on the labels' boxes
+    (`--gt-boxes`), which take detection out. APE is also given as a fraction of the image
+    width, because the paper's 5.15 px are at 640 px and ours at `width`."""
     by_variant = {r["variant"]: r for r in reports}
+    gt_by_variant = {r["variant"]: r for r in gt_reports}
     rows = [
         "| Algorithm | | ATS | ATS-T(0.5) | ATS-T(0.7) | ATS-T(0.9) | APE (px) | APE (% width) "
-        "| RQE | rot (deg) | box AP50 | fps |",
-        "|" + "---|" * 12,
+        "| RQE | rot mean | rot median | rot <= 30 deg | labels' boxes: ATS | ATS-T(0.9) "
+        "| APE (px) | rot median | rot <= 30 deg | box AP50 | fps |",
+        "|" + "---|" * 19,
     ]
     for v in ORDER:
         p = PAPER_TABLE1[v]
         rows.append(
             f"| {PAPER_NAMES[v]} | paper | {p[0]} | {p[1]} | {p[2]} | {p[3]} | {p[4]} "
-            f"| {100 * p[4] / 640:.2f} | {p[5]} | - | - | {p[6]} |"
+            f"| {100 * p[4] / 640:.2f} | {p[5]} |" + " - |" * 9 + f" {p[6]} |"
         )
         r = by_variant.get(v)
         if r is None:
@@ -57,9 +62,44 @@ def table1(reports: list[dict], width: int) -> str:
         rows.append(
             f"| | **ours** | {pct(r['ats'])} | {pct(t['0.5'])} | {pct(t['0.7'])} "
             f"| {pct(t['0.9'])} | {num(ape)} | {num(None if ape is None else 100 * ape / width)} "
-            f"| {num(r['rqe'])} | {num(r['rot_deg'], 1)} | {pct(r['box_ap50'])} "
-            f"| {num(r['fps'], 1)} |"
+            f"| {num(r['rqe'])} | {num(r['rot_deg'], 1)} | {num(r['rot_deg_median'], 1)} "
+            f"| {pct(r['rot_acc_30'])} | {gt_cells(gt_by_variant.get(v))} "
+            f"| {pct(r['box_ap50'])} | {num(r['fps'], 1)} |"
         )
+    return "\n".join(rows) + "\n"
+
+
+def gt_cells(r: dict | None) -> str:
+    """A report's cells on the labels' boxes: ATS, ATS-T(0.9), APE, rot median, within 30."""
+    if r is None:
+        return " | ".join("-" * 5)
+    return (
+        f"{pct(r['ats'])} | {pct(r['ats_t']['0.9'])} | {num(r['ape_px'])} "
+        f"| {num(r['rot_deg_median'], 1)} | {pct(r['rot_acc_30'])}"
+    )
+
+
+def seed_study(reports: list[dict], gt_reports: list[dict], sims: list[dict]) -> str:
+    """TC-GRCNN(SR) trained with several seeds, one row each, then the spread (max - min)."""
+    built = {r["source"]: r["total"]["rate"] for r in sims}
+    rows = [
+        "| run | ATS | ATS-T(0.9) | APE (px) | rot median | labels' boxes: ATS | rot median "
+        "| box AP50 | built in sim |",
+        "|" + "---|" * 9,
+    ]
+    columns: list[list[float]] = []
+    for own, gt in zip(reports, gt_reports, strict=True):
+        values = [
+            100 * own["ats"], 100 * own["ats_t"]["0.9"], own["ape_px"], own["rot_deg_median"],
+            100 * gt["ats"], gt["rot_deg_median"], 100 * own["box_ap50"],
+            100 * built.get(own["ckpt"], float("nan")),
+        ]  # fmt: skip
+        columns.append(values)
+        rows.append(
+            f"| {Path(own['ckpt']).parent.name} | " + " | ".join(f"{x:.1f}" for x in values) + " |"
+        )
+    spread = [max(c) - min(c) for c in zip(*columns, strict=True)]
+    rows.append("| **spread (max - min)** | " + " | ".join(f"{x:.1f}" for x in spread) + " |")
     return "\n".join(rows) + "\n"
 
 
@@ -114,11 +154,18 @@ def main() -> None:
     ap.add_argument("--figures", type=Path, default=Path("docs/images/results"))
     ap.add_argument("--width", type=int, default=320, help="image width of the test set")
     args = ap.parse_args()
-    reports = json.loads((args.ref / "table1.json").read_text())
-    print("## Table I\n\n" + table1(reports, args.width))
-    if (args.ref / "table2.json").exists():
-        runs = json.loads((args.ref / "table2.json").read_text())["runs"]
-        print("## Table II\n\n" + table2(runs))
+
+    def read(name: str):
+        path = args.ref / name
+        return json.loads(path.read_text()) if path.exists() else None
+
+    reports = read("table1.json")
+    print("## Table I\n\n" + table1(reports, read("table1_gt.json") or [], args.width))
+    sims = (read("table2.json") or {"runs": []})["runs"]
+    if sims:
+        print("## Table II\n\n" + table2(sims))
+    if (seeds := read("seeds.json")) is not None:
+        print("## Seed study\n\n" + seed_study(seeds, read("seeds_gt.json"), sims))
     print("## ATS by part count\n\n" + breakdown(reports, "by_parts"))
     print("## ATS by tool family\n\n" + breakdown(reports, "by_family"))
     failures = args.figures / "failures.json"

@@ -165,15 +165,22 @@ def test_plan_with_a_default_checkpoint_that_is_not_there(shard, tmp_path, monke
     assert "TCMODEL_CHECKPOINT" in capsys.readouterr().err and not (tmp_path / "p.json").exists()
 
 
-def test_sim_compares_sources_in_one_table(shard, tiny_checkpoint, tmp_path):
-    out = tmp_path / "report.json"
+def test_sim_compares_sources_in_one_table(shard, tiny_checkpoint, tmp_path, capsys):
+    out, pictures = tmp_path / "report.json", tmp_path / "built"
     argv = ["sim", "--oracle", "--ckpt", tiny_checkpoint, "--shards", shard, "--out", str(out)]
-    assert main([*argv, "--workers", "1", "--limit", "2"]) == 0
+    assert main([*argv, "--workers", "1", "--limit", "2", "--pictures", str(pictures)]) == 0
     runs = json.loads(out.read_text())["runs"]
     assert [r["source"] for r in runs] == ["oracle", tiny_checkpoint]
     assert all(r["total"]["trials"] == 2 for r in runs)
     rows = out.with_suffix(".md").read_text().splitlines()
     assert len(rows) == 4 and rows[2].startswith("| oracle |") and "/tiny |" in rows[3]
+    oracle_built = runs[0]["total"]["successes"]
+    assert f"oracle: built {oracle_built} of 2 samples" in capsys.readouterr().out
+    # a picture for each executed plan, named by its source; none for a plan never made
+    drawn = [r for run in runs for r in run["samples"] if "picture" in r]
+    assert {p.name for p in pictures.iterdir()} == {Path(r["picture"]).name for r in drawn}
+    assert all(Path(r["picture"]).name.startswith("oracle-") for r in runs[0]["samples"])
+    assert all("plan_ms" in r for r in drawn)
 
 
 def test_sim_refuses_samples_tcgen_does_not_rebuild(scenes, generator, tmp_path):

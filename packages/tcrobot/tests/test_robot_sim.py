@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 from tcrobot import Prediction, make_plan, oracle
-from tcrobot.sim import SUCCESS_IOU, built_iou, execute
+from tcrobot.draw_build import CAPTION, PANEL, draw_build
+from tcrobot.sim import SUCCESS_IOU, built_and_reference, built_iou, execute
 
 
 def test_oracle_rebuilds_the_reference_tool(scenes, oracle_outcomes):
@@ -133,3 +134,45 @@ def test_strict_mode_fails_on_a_grasp_that_lands_on_the_part(scenes):
     assert execute(scene, plan).problems
     strict = execute(scene, plan, strict=True)
     assert not strict.success and "finger pad" in strict.reason
+
+
+def _silhouette_iou(picture: np.ndarray) -> float:
+    """Overlap seen from above in a build picture: the left panel's reference (white) against
+    the right panel's built parts (coloured; the reference's thin outline there is white)."""
+    half = (picture.shape[1] - 4) // 2
+    left, right = picture[:-CAPTION, :half], picture[:-CAPTION, -half:]
+    reference = left.min(axis=2) > 200
+    built = (right.max(axis=2) > 100) & (right.min(axis=2) < 150)
+    return (reference & built).sum() / (reference | built).sum()
+
+
+def test_build_picture_shows_a_good_build_on_its_reference_and_a_turned_one_off_it(
+    scenes, oracle_outcomes
+):
+    """The picture draws the shapes the IoU compares: an oracle build covers its reference from
+    above; the same parts turned a quarter about the vertical do not."""
+    scene, out = next((s, o) for s, o in zip(scenes, oracle_outcomes, strict=True) if o.success)
+    s = scene.sample
+    right = oracle(s)
+    plan = make_plan(right, s.parts_depth, s.camera)
+    pair = (out.built[0], out.built[1])
+    good = draw_build(
+        *built_and_reference(scene, pair, out.finals, plan.build_point), out.iou, True
+    )
+    up = s.camera.world_from_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    turned_q = (
+        Rotation.from_rotvec(up * np.pi / 2) * Rotation.from_quat(right.quaternions)
+    ).as_quat()
+    turned = make_plan(
+        Prediction(
+            right.boxes, right.pair, right.score, right.attach_uv, turned_q, right.attach_xyz
+        ),
+        s.parts_depth,
+        s.camera,
+    )
+    bad_out = execute(scene, turned)
+    bad_pair = (bad_out.built[0], bad_out.built[1])
+    shapes = built_and_reference(scene, bad_pair, bad_out.finals, turned.build_point)
+    bad = draw_build(*shapes, bad_out.iou, False)
+    assert good.shape == bad.shape == (PANEL + CAPTION, 2 * PANEL + 4, 3)
+    assert _silhouette_iou(good) > 0.6 > _silhouette_iou(bad) + 0.2

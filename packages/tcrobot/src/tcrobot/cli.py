@@ -103,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="grasp and placement collisions fail a trial (default: only the shape counts)",
     )
+    s.add_argument(
+        "--pictures",
+        type=Path,
+        metavar="DIR",
+        help="draw each executed plan's built tool beside its reference, a PNG per trial",
+    )
     s.set_defaults(func=run_sim)
     return parser
 
@@ -199,7 +205,7 @@ def run_plan(args: argparse.Namespace) -> int:
 
 
 def run_sim(args: argparse.Namespace) -> int:
-    from .trials import ORACLE, markdown_table, report, run_trials, tasks_of
+    from .trials import ORACLE, markdown_table, report, run_trials, source_label, tasks_of
 
     sources = ([ORACLE] if args.oracle else []) + list(args.ckpt)
     if not sources:
@@ -241,6 +247,7 @@ def run_sim(args: argparse.Namespace) -> int:
         args.strict,
         progress=True,
         device=args.device,
+        pictures=args.pictures,
     )
     result = report(rows, sources)
     result_runs = result.get("runs", [result])
@@ -251,6 +258,12 @@ def run_sim(args: argparse.Namespace) -> int:
     table = markdown_table(result_runs)
     args.out.with_suffix(".md").write_text(table)
     print(table, end="")
+    for run in result_runs:
+        total = run["total"]
+        built = f"built {total['successes']} of {total['trials']} samples"
+        print(f"{source_label(run['source'])}: {built} ({100 * total['rate']:.1f} %)")
+    if args.pictures:
+        print(f"pictures of the built tools beside their references in {args.pictures}/")
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
     errors = [e for run in result_runs for e in run["errors"]]
     if errors:

@@ -109,7 +109,12 @@ def draw_plan(
 def write_picture(
     path: str | Path, plan: Plan, parts_depth_mm: np.ndarray, camera: Camera, boxes: np.ndarray
 ) -> None:
+    save_png(path, draw_plan(plan, parts_depth_mm, camera, boxes))
+
+
+def save_png(path: str | Path, image: np.ndarray) -> None:
+    """Write a BGR picture, making its folder; an OSError names a path cv2 could not write."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), draw_plan(plan, parts_depth_mm, camera, boxes)):
+    if not cv2.imwrite(str(path), image):
         raise OSError(f"{path}: could not write the picture")

@@ -12,7 +12,7 @@ the table) and fails a trial only in strict mode.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import manifold3d as m3d
 import numpy as np
@@ -43,9 +43,8 @@ class Outcome:
     reason: str | None = None
     problems: list[str] = field(default_factory=list)  # grasp or placement trouble seen
     built: list[int] = field(default_factory=list)  # the scene parts picked, as the plan's pair
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+    # world-from-part poses (4x4) of the built parts after placing, for pictures and checks
+    finals: list[np.ndarray] = field(default_factory=list, repr=False)
 
 
 def _pose(T: np.ndarray) -> tuple[list[float], list[float]]:
@@ -187,20 +186,20 @@ def _joint_of_pair(table: Table, pair: tuple[int, int]) -> np.ndarray:
     return table.joints[c]
 
 
-def built_iou(
+def built_and_reference(
     scene: Scene, pair: tuple[int, int], finals: list[np.ndarray], meet: np.ndarray
-) -> float:
-    """IoU of the two parts at their final world poses with the reference, joints together.
+) -> tuple[list[m3d.Manifold], m3d.Manifold]:
+    """The pair's two parts at their final world poses, and the reference tool moved so that
+    its joint lies on theirs: the two shapes the IoU compares, and a picture draws.
 
     The built tool's joint is where the parts' true attach points (their frames' origins) came
     to lie, averaged; a part that fills no role has no attach point, and the plan's meeting
     point stands in for it.
     """
     table = scene.table
-    solids = [
+    parts = [
         table.candidates[k].solid.transform(_as34(T)) for k, T in zip(pair, finals, strict=True)
     ]
-    built = solids[0] + solids[1]
     ends = [
         T[:3, 3] if table.candidates[k].roles else meet for k, T in zip(pair, finals, strict=True)
     ]
@@ -208,7 +207,15 @@ def built_iou(
     joint_ref = apply(scene.tool_world, _joint_of_pair(table, pair)[None])[0]
     ref_T = scene.tool_world.copy()
     ref_T[:3, 3] += joint_built - joint_ref
-    reference: m3d.Manifold = table.tool.solid.transform(_as34(ref_T))
+    return parts, table.tool.solid.transform(_as34(ref_T))
+
+
+def built_iou(
+    scene: Scene, pair: tuple[int, int], finals: list[np.ndarray], meet: np.ndarray
+) -> float:
+    """IoU of the two parts at their final world poses with the reference, joints together."""
+    parts, reference = built_and_reference(scene, pair, finals, meet)
+    built = parts[0] + parts[1]
     inter = (built ^ reference).volume()
     union = built.volume() + reference.volume() - inter
     return float(inter / union) if union > 0 else 0.0
@@ -271,7 +278,8 @@ def execute(
     iou = built_iou(scene, pair, finals, plan.build_point)
     built = list(pair)
     if strict and problems:
-        return Outcome(False, iou, fitness, problems[0], problems, built)
+        return Outcome(False, iou, fitness, problems[0], problems, built, finals)
     if iou < SUCCESS_IOU:
-        return Outcome(False, iou, fitness, f"IoU {iou:.2f} < {SUCCESS_IOU}", problems, built)
-    return Outcome(True, iou, fitness, None, problems, built)
+        why = f"IoU {iou:.2f} < {SUCCESS_IOU}"
+        return Outcome(False, iou, fitness, why, problems, built, finals)
+    return Outcome(True, iou, fitness, None, problems, built, finals)

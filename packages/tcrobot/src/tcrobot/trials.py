@@ -23,11 +23,12 @@ from tcgen import GeneratorConfig, Sample
 from tcgen.generate import generate_scene
 from tcgen.shards import DatasetError, ShardReader, resolve_shards
 
+from .draw_build import write_build_picture
 from .grasp import Gripper
 from .perception import PerceptionError
 from .plan import SNAP_TOLERANCE, make_plan
 from .prediction import Predict, PredictionError, load_model, oracle
-from .sim import SUCCESS_IOU, execute
+from .sim import SUCCESS_IOU, built_and_reference, execute
 
 ORACLE = "oracle"
 PART_COUNTS = ("3", "4", "5", "6")
@@ -43,8 +44,10 @@ class _Worker:
         snap_tolerance: float,
         strict: bool,
         device: str,
+        pictures: Path | None = None,
     ) -> None:
         self.sources = list(sources)
+        self.pictures = pictures
         self.gripper = gripper
         self.snap_tolerance = snap_tolerance
         self.strict = strict
@@ -99,6 +102,8 @@ class _Worker:
             return {**row, "success": False, "iou": 0.0, "reason": f"no plan: {e}"}
         planned = time.perf_counter()
         outcome = execute(scene, plan, self.gripper, self.strict)
+        if self.pictures is not None and outcome.finals:
+            row["picture"] = str(self._draw(base, scene, source, plan, outcome))
         row.update(
             pair=list(plan.pair),
             built=outcome.built,
@@ -112,6 +117,16 @@ class _Worker:
             sim_ms=round(1000 * (time.perf_counter() - planned), 2),
         )
         return row
+
+    def _draw(self, base: dict[str, Any], scene, source: str, plan, outcome) -> Path:
+        """The built tool beside its reference, named by source, shard and scene."""
+        assert self.pictures is not None
+        shard = Path(base["shard"]).stem
+        name = f"{source_label(source).replace('/', '-')}-{shard}-{base['scene_index']}.png"
+        pair = (outcome.built[0], outcome.built[1])
+        parts, reference = built_and_reference(scene, pair, outcome.finals, plan.build_point)
+        write_build_picture(self.pictures / name, parts, reference, outcome.iou, outcome.success)
+        return self.pictures / name
 
 
 _SETTINGS: tuple | None = None
@@ -169,15 +184,18 @@ def run_trials(
     strict: bool = False,
     progress: bool = False,
     device: str = "cpu",
+    pictures: Path | None = None,
 ) -> list[dict[str, Any]]:
-    """One result row per (sample, source); `workers` > 1 runs spawned processes.
+    """One result row per (sample, source); `workers` > 1 runs spawned processes. With
+    `pictures`, every executed plan's built tool is drawn beside its reference in that folder
+    (its row's "picture").
 
     A sample that cannot be read (a corrupt chunk) or whose trial raises is an error row, and
     the others go on, so no failure loses the work done; a worker process that dies ends the
     pool (concurrent.futures says so, where multiprocessing.Pool would wait forever) and the
     samples not tried are error rows."""
     gripper = gripper or Gripper()
-    settings = (list(sources), gripper, snap_tolerance, strict, device)
+    settings = (list(sources), gripper, snap_tolerance, strict, device, pictures)
 
     def report(done: int) -> None:
         if progress and (done == len(tasks) or done % max(1, len(tasks) // 10) == 0):
@@ -254,7 +272,7 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for s in summaries:
-        lines.append(f"| {_label(s['source'])} | {success_cells(s)} |")
+        lines.append(f"| {source_label(s['source'])} | {success_cells(s)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -265,7 +283,7 @@ def success_cells(summary: dict[str, Any]) -> str:
     return " | ".join(cells) + f" | {100 * summary['total']['rate']:.1f}%"
 
 
-def _label(source: str) -> str:
+def source_label(source: str) -> str:
     """A checkpoint's row name, its run folder and file: runs/tc-grcnn-sr/best.pt is
     tc-grcnn-sr/best."""
     if source == ORACLE:
