@@ -47,10 +47,10 @@ demo: $(STAMP)
 	@echo "demo: 8 samples in $(DEMO_OUT)/shards; sample 0 drawn in $(DEMO_OUT)/preview.png;"
 	@echo "      the shipped model's plans for samples 0-3 in $(DEMO_OUT)/plan-*.png;"
 	@echo "      every plan executed in pybullet, each built tool beside its reference in $(DEMO_OUT)/built/"
-	@$(PY) -c "import json; r = json.load(open('$(DEMO_OUT)/sim.json'))['runs'][1]; \
-		built = [s for s in r['samples'] if s.get('success')]; \
-		print(f\"demo: the shipped model built {len(built)} of {r['total']['trials']} samples in simulation\" \
-		+ (f\"; one of them: {built[0]['picture']}\" if built else ''))"
+	@$(PY) -c "import json; r = json.load(open('$(DEMO_OUT)/sim.json'))['runs'][1]; t = r['total']; \
+		tried = sorted((s for s in r['samples'] if 'picture' in s), key=lambda s: -s['iou']); \
+		print(f\"demo: the shipped model built {t['successes']} of {t['trials']} samples in simulation\"); \
+		tried and print(f\"      its best build beside the reference: {tried[0]['picture']} (IoU {tried[0]['iou']:.2f})\")"
 
 # the small shard under datasets/samples that the docs and quick tries use
 sample-shard: $(STAMP)

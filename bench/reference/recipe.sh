@@ -17,7 +17,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 BIN=${BIN:-.venv/bin}
 REF=${REF:-runs/reference}
-STEPS=${STEPS:-3000}
+STEPS=${STEPS:-2000}
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
 SEEDS=${SEEDS:-"1 2"}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
