@@ -42,15 +42,11 @@ demo: $(STAMP)
 	@# exit status 1: a plan was written but cannot be executed (its problems say why)
 	for i in 0 1 2 3; do $(VENV)/bin/tcrobot plan --shard $(DEMO_OUT)/shards --index $$i \
 		--out $(DEMO_OUT)/plan-$$i.json --picture $(DEMO_OUT)/plan-$$i.png || test $$? -eq 1; done
-	$(VENV)/bin/tcrobot sim --ckpt $(CHECKPOINT) --oracle --shards $(DEMO_OUT)/shards \
-		--out $(DEMO_OUT)/sim.json --workers 1 --pictures $(DEMO_OUT)/built
 	@echo "demo: 8 samples in $(DEMO_OUT)/shards; sample 0 drawn in $(DEMO_OUT)/preview.png;"
 	@echo "      the shipped model's plans for samples 0-3 in $(DEMO_OUT)/plan-*.png;"
-	@echo "      every plan executed in pybullet, each built tool beside its reference in $(DEMO_OUT)/built/"
-	@$(PY) -c "import json; r = json.load(open('$(DEMO_OUT)/sim.json'))['runs'][1]; t = r['total']; \
-		tried = sorted((s for s in r['samples'] if 'picture' in s), key=lambda s: -s['iou']); \
-		print(f\"demo: the shipped model built {t['successes']} of {t['trials']} samples in simulation\"); \
-		tried and print(f\"      its best build beside the reference: {tried[0]['picture']} (IoU {tried[0]['iou']:.2f})\")"
+	@echo "      now every sample planned, built in pybullet and drawn beside its reference in $(DEMO_OUT)/built/:"
+	$(VENV)/bin/tcrobot sim --ckpt $(CHECKPOINT) --oracle --shards $(DEMO_OUT)/shards \
+		--out $(DEMO_OUT)/sim.json --workers 1 --pictures $(DEMO_OUT)/built
 
 # the small shard under datasets/samples that the docs and quick tries use
 sample-shard: $(STAMP)

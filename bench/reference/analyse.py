@@ -8,7 +8,8 @@ Every test sample is sorted into one outcome: `correct` (the top pair is the tar
 has no detection at IoU >= 0.5, so no pair can be right), or `wrong pair` (both target parts
 were detected but another pair scored higher). With the simulation's report (`recipe.sh sim`
 writes `table2.json`, and its build pictures with `--pictures`), the correct ones are split
-again by whether the plan built the tool: `correct, not built` is where geometry failed.
+again by what the simulation made of them: `built`, `not built` (the plan was executed and the
+tool came out wrong: the geometry failed) or `no plan` (perception found no part in a box).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from tcmodel.metrics import Prediction, SampleScore, score_sample
 from tcmodel.predict import load
 
 OUTCOMES = ("correct", "tool missed", "part missed", "wrong pair")
-SIM_OUTCOMES = ("correct, built", "correct, not built")
+SIM_OUTCOMES = ("built", "not built", "no plan")  # of the correct ones, in simulation
 GREEN, RED, WHITE = (60, 200, 60), (60, 60, 230), (255, 255, 255)
 
 
@@ -56,6 +57,13 @@ def sim_rows(ref: Path) -> dict[tuple[str, int], dict]:
         for run in runs
         for row in run["samples"]
     }
+
+
+def sim_outcome(row: dict) -> str:
+    """Which of SIM_OUTCOMES a simulation row is."""
+    if row.get("success"):
+        return "built"
+    return "no plan" if str(row.get("reason", "")).startswith("no plan") else "not built"
 
 
 def smooth(values: list[float], window: int = 25) -> np.ndarray:
@@ -137,37 +145,38 @@ def main() -> None:
     sims = sim_rows(args.ref)
     summary: dict[str, dict] = {}
     drawn: dict[str, list[np.ndarray]] = {"part missed": [], "wrong pair": []}
-    not_built: list[str] = []  # build pictures of right pairs the geometry failed
+    not_built: list[Path] = []  # build pictures of right pairs the geometry failed
     for v in args.variants:
         model = load(args.ref / v / "last.pt")
         counts: Counter = Counter()
+        in_sim: Counter = Counter()
         by_parts: dict[str, Counter] = {}
         for sample in samples:
             prediction = model.predict_sample(sample).prediction
-            kinds = [outcome(score_sample(prediction, sample))]
+            kind = outcome(score_sample(prediction, sample))
+            counts[kind] += 1
+            by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
             sim = sims.get((v, sample.scene_index))
-            if kinds[0] == "correct" and sim is not None:
-                kinds.append(SIM_OUTCOMES[0] if sim.get("success") else SIM_OUTCOMES[1])
-                if kinds[1] == SIM_OUTCOMES[1] and v == args.picture_of and "picture" in sim:
-                    not_built.append(sim["picture"])
-            for kind in kinds:
-                counts[kind] += 1
-                by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
-            if v == args.picture_of and kinds[0] in drawn and len(drawn[kinds[0]]) < args.rows:
-                drawn[kinds[0]].append(panel(sample, prediction, kinds[0]))
-        kinds_seen = OUTCOMES + (SIM_OUTCOMES if sims else ())
+            if kind == "correct" and sim is not None:
+                in_sim[sim_outcome(sim)] += 1
+                if sim_outcome(sim) == "not built" and v == args.picture_of and "picture" in sim:
+                    not_built.append(Path(sim["picture"]))
+            if v == args.picture_of and kind in drawn and len(drawn[kind]) < args.rows:
+                drawn[kind].append(panel(sample, prediction, kind))
         summary[v] = {
-            "outcomes": {k: counts[k] for k in kinds_seen},
-            "by_parts": {n: {k: c[k] for k in kinds_seen} for n, c in sorted(by_parts.items())},
+            "outcomes": {k: counts[k] for k in OUTCOMES},
+            "by_parts": {n: {k: c[k] for k in OUTCOMES} for n, c in sorted(by_parts.items())},
         }
-        print(PAPER_NAMES[v], {k: counts[k] for k in kinds_seen})
+        if sims:
+            summary[v]["correct_in_sim"] = {k: in_sim[k] for k in SIM_OUTCOMES}
+        print(PAPER_NAMES[v], summary[v]["outcomes"], summary[v].get("correct_in_sim", ""))
     (args.out / "failures.json").write_text(json.dumps(summary, indent=2) + "\n")
     rows = drawn["wrong pair"] + drawn["part missed"]
     if rows:
         picture = args.out / "failures.jpg"  # a photo-like picture: JPEG keeps it small
         cv2.imwrite(str(picture), np.vstack(rows), [cv2.IMWRITE_JPEG_QUALITY, 85])
-    if not_built:
-        builds = [cv2.imread(p) for p in not_built[: 2 * args.rows]]
+    builds = [cv2.imread(str(p)) for p in not_built if p.is_file()][: 2 * args.rows]
+    if builds:
         if len(builds) % 2:  # two to a row
             builds.append(np.zeros_like(builds[0]))
         grid = np.vstack([np.hstack(builds[k : k + 2]) for k in range(0, len(builds), 2)])

@@ -22,12 +22,12 @@ VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
 SEEDS=${SEEDS:-"1 2"}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
 # AdamW with a cosine schedule rather than the paper's constant SGD (momentum 0.9, lr 0.001):
-# from scratch and with 1/15 of the paper's 120,000 steps it learns faster (docs/model.md)
+# from scratch and with 1/60 of the paper's 120,000 steps it learns faster (docs/model.md)
 TRAIN=(--preset small --steps "$STEPS" --batch-size 4 --optimizer adamw --lr 0.001
        --schedule cosine --warmup 200 --val "$REF/data/val" --val-every 1000 --val-samples 100
        --ckpt-every 250 --log-every 50 --no-progress)
 
-stage=${1:?usage: recipe.sh data|train|eval|sim|ship [--resume]}
+stage=${1:?usage: recipe.sh data|train|seeds|eval|sim|ship [--resume]}
 shift
 case "$stage" in
 data)
@@ -61,20 +61,25 @@ eval)
     for v in $VARIANTS; do ckpts+=("$REF/$v/last.pt"); done
     seeds=("$REF/tc-grcnn-sr/last.pt")
     for s in $SEEDS; do seeds+=("$REF/tc-grcnn-sr-seed$s/last.pt"); done
+    [ -f "${seeds[-1]}" ] || seeds=()  # the seeds stage not run: no seed study
     for gt in "" _gt; do
         flag=()
         [ -n "$gt" ] && flag=(--gt-boxes)
         OMP_NUM_THREADS=1 "$BIN/tcmodel" eval --shards "$REF/data/test" --ckpt "${ckpts[@]}" \
             --out "$REF/table1$gt.json" "${flag[@]}"
-        OMP_NUM_THREADS=1 "$BIN/tcmodel" eval --shards "$REF/data/test" --ckpt "${seeds[@]}" \
-            --out "$REF/seeds$gt.json" "${flag[@]}"
+        [ ${#seeds[@]} -eq 0 ] || OMP_NUM_THREADS=1 "$BIN/tcmodel" eval \
+            --shards "$REF/data/test" --ckpt "${seeds[@]}" --out "$REF/seeds$gt.json" "${flag[@]}"
     done
     ;;
 sim)
     # Table II, the oracle and every run, the seed study's included
     args=(--oracle)
     for v in $VARIANTS; do args+=(--ckpt "$REF/$v/last.pt"); done
-    for s in $SEEDS; do args+=(--ckpt "$REF/tc-grcnn-sr-seed$s/last.pt"); done
+    for s in $SEEDS; do
+        if [ -f "$REF/tc-grcnn-sr-seed$s/last.pt" ]; then
+            args+=(--ckpt "$REF/tc-grcnn-sr-seed$s/last.pt")
+        fi
+    done
     OMP_NUM_THREADS=1 "$BIN/tcrobot" sim "${args[@]}" --shards "$REF/data/test" \
         --out "$REF/table2.json" --workers "${WORKERS:-2}" --pictures "$REF/built"
     ;;

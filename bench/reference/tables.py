@@ -72,7 +72,7 @@ def table1(reports: list[dict], gt_reports: list[dict], width: int) -> str:
 def gt_cells(r: dict | None) -> str:
     """A report's cells on the labels' boxes: ATS, ATS-T(0.9), APE, rot median, within 30."""
     if r is None:
-        return " | ".join("-" * 5)
+        return "- | - | - | - | -"
     return (
         f"{pct(r['ats'])} | {pct(r['ats_t']['0.9'])} | {num(r['ape_px'])} "
         f"| {num(r['rot_deg_median'], 1)} | {pct(r['rot_acc_30'])}"
@@ -87,19 +87,21 @@ def seed_study(reports: list[dict], gt_reports: list[dict], sims: list[dict]) ->
         "| box AP50 | built in sim |",
         "|" + "---|" * 9,
     ]
-    columns: list[list[float]] = []
+    columns: list[list[float | None]] = []
     for own, gt in zip(reports, gt_reports, strict=True):
         values = [
             100 * own["ats"], 100 * own["ats_t"]["0.9"], own["ape_px"], own["rot_deg_median"],
             100 * gt["ats"], gt["rot_deg_median"], 100 * own["box_ap50"],
-            100 * built.get(own["ckpt"], float("nan")),
+            None if own["ckpt"] not in built else 100 * built[own["ckpt"]],
         ]  # fmt: skip
         columns.append(values)
-        rows.append(
-            f"| {Path(own['ckpt']).parent.name} | " + " | ".join(f"{x:.1f}" for x in values) + " |"
-        )
-    spread = [max(c) - min(c) for c in zip(*columns, strict=True)]
-    rows.append("| **spread (max - min)** | " + " | ".join(f"{x:.1f}" for x in spread) + " |")
+        cells = " | ".join("-" if x is None else f"{x:.1f}" for x in values)
+        rows.append(f"| {Path(own['ckpt']).parent.name} | {cells} |")
+    spreads = []
+    for column in zip(*columns, strict=True):
+        known = [x for x in column if x is not None]
+        spreads.append(f"{max(known) - min(known):.1f}" if len(known) > 1 else "-")
+    rows.append("| **spread (max - min)** | " + " | ".join(spreads) + " |")
     return "\n".join(rows) + "\n"
 
 
@@ -139,12 +141,19 @@ def breakdown(reports: list[dict], key: str) -> str:
 
 
 def outcomes(failures: dict) -> str:
+    """Each run's test samples by outcome, and the right pairs by what the simulation made of
+    them where it ran."""
     kinds = ("correct", "tool missed", "part missed", "wrong pair")
-    rows = ["| Algorithm | " + " | ".join(kinds) + " |", "|" + "---|" * (1 + len(kinds))]
+    sims = ("built", "not built", "no plan")
+    rows = [
+        "| Algorithm | " + " | ".join(kinds) + " | correct: " + " | ".join(sims) + " |",
+        "|" + "---|" * (1 + len(kinds) + len(sims)),
+    ]
     for v in ORDER:
         if v in failures:
-            o = failures[v]["outcomes"]
-            rows.append(f"| {PAPER_NAMES[v]} | " + " | ".join(str(o[k]) for k in kinds) + " |")
+            o, built = failures[v]["outcomes"], failures[v].get("correct_in_sim", {})
+            cells = [str(o[k]) for k in kinds] + [str(built.get(k, "-")) for k in sims]
+            rows.append(f"| {PAPER_NAMES[v]} | " + " | ".join(cells) + " |")
     return "\n".join(rows) + "\n"
 
 
@@ -160,12 +169,15 @@ def main() -> None:
         return json.loads(path.read_text()) if path.exists() else None
 
     reports = read("table1.json")
+    if reports is None:
+        raise SystemExit(f"{args.ref / 'table1.json'}: not there; run recipe.sh eval first")
     print("## Table I\n\n" + table1(reports, read("table1_gt.json") or [], args.width))
     sims = (read("table2.json") or {"runs": []})["runs"]
     if sims:
         print("## Table II\n\n" + table2(sims))
-    if (seeds := read("seeds.json")) is not None:
-        print("## Seed study\n\n" + seed_study(seeds, read("seeds_gt.json"), sims))
+    seeds, seeds_gt = read("seeds.json"), read("seeds_gt.json")
+    if seeds is not None and seeds_gt is not None:
+        print("## Seed study\n\n" + seed_study(seeds, seeds_gt, sims))
     print("## ATS by part count\n\n" + breakdown(reports, "by_parts"))
     print("## ATS by tool family\n\n" + breakdown(reports, "by_family"))
     failures = args.figures / "failures.json"

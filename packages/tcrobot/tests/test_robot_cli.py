@@ -174,13 +174,16 @@ def test_sim_compares_sources_in_one_table(shard, tiny_checkpoint, tmp_path, cap
     assert all(r["total"]["trials"] == 2 for r in runs)
     rows = out.with_suffix(".md").read_text().splitlines()
     assert len(rows) == 4 and rows[2].startswith("| oracle |") and "/tiny |" in rows[3]
-    oracle_built = runs[0]["total"]["successes"]
-    assert f"oracle: built {oracle_built} of 2 samples" in capsys.readouterr().out
-    # a picture for each executed plan, named by its source; none for a plan never made
+    printed = capsys.readouterr().out
+    assert f"oracle: built {runs[0]['total']['successes']} of 2 samples" in printed
+    # a picture for each plan that reached pybullet, named by its source; none for the others
     drawn = [r for run in runs for r in run["samples"] if "picture" in r]
+    assert {r["source"] for r in drawn} == {"oracle"}  # the oracle's plans are all made here
     assert {p.name for p in pictures.iterdir()} == {Path(r["picture"]).name for r in drawn}
     assert all(Path(r["picture"]).name.startswith("oracle-") for r in runs[0]["samples"])
-    assert all("plan_ms" in r for r in drawn)
+    assert all("sim_ms" in r for r in drawn)
+    assert all("sim_ms" in r for r in runs[1]["samples"] if "picture" in r)
+    assert "its best build" in printed.split("oracle: built")[1].splitlines()[0]
 
 
 def test_sim_refuses_samples_tcgen_does_not_rebuild(scenes, generator, tmp_path):

@@ -103,6 +103,17 @@ def test_a_wrong_pair_fails(scenes):
     assert tried >= 10
 
 
+def turned_a_quarter(sample, right: Prediction) -> Prediction:
+    """The prediction with both rotations turned 90 degrees about the vertical."""
+    up = sample.camera.world_from_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    turned_q = (
+        Rotation.from_rotvec(up * np.pi / 2) * Rotation.from_quat(right.quaternions)
+    ).as_quat()
+    return Prediction(
+        right.boxes, right.pair, right.score, right.attach_uv, turned_q, right.attach_xyz
+    )
+
+
 def test_the_right_pair_turned_a_quarter_fails(scenes, oracle_outcomes):
     """The target pair with both rotations turned 90 degrees about the vertical: snapping
     keeps parallel and perpendicular, so it cannot undo that, and the tool comes out wrong."""
@@ -111,14 +122,7 @@ def test_the_right_pair_turned_a_quarter_fails(scenes, oracle_outcomes):
         if not out.success or tried == 12:
             continue
         s = scene.sample
-        right = oracle(s)
-        up = s.camera.world_from_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-        turned_q = (
-            Rotation.from_rotvec(up * np.pi / 2) * Rotation.from_quat(right.quaternions)
-        ).as_quat()
-        turned = Prediction(
-            right.boxes, right.pair, right.score, right.attach_uv, turned_q, right.attach_xyz
-        )
+        turned = turned_a_quarter(s, oracle(s))
         outcome = execute(scene, make_plan(turned, s.parts_depth, s.camera))
         assert not outcome.success and outcome.iou < SUCCESS_IOU
         tried += 1
@@ -157,22 +161,12 @@ def test_build_picture_shows_a_good_build_on_its_reference_and_a_turned_one_off_
     plan = make_plan(right, s.parts_depth, s.camera)
     pair = (out.built[0], out.built[1])
     good = draw_build(
-        *built_and_reference(scene, pair, out.finals, plan.build_point), out.iou, True
+        *built_and_reference(scene, pair, out.placed_poses, plan.build_point), out.iou, None
     )
-    up = s.camera.world_from_camera[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-    turned_q = (
-        Rotation.from_rotvec(up * np.pi / 2) * Rotation.from_quat(right.quaternions)
-    ).as_quat()
-    turned = make_plan(
-        Prediction(
-            right.boxes, right.pair, right.score, right.attach_uv, turned_q, right.attach_xyz
-        ),
-        s.parts_depth,
-        s.camera,
-    )
+    turned = make_plan(turned_a_quarter(s, right), s.parts_depth, s.camera)
     bad_out = execute(scene, turned)
     bad_pair = (bad_out.built[0], bad_out.built[1])
-    shapes = built_and_reference(scene, bad_pair, bad_out.finals, turned.build_point)
-    bad = draw_build(*shapes, bad_out.iou, False)
+    shapes = built_and_reference(scene, bad_pair, bad_out.placed_poses, turned.build_point)
+    bad = draw_build(*shapes, bad_out.iou, bad_out.reason)
     assert good.shape == bad.shape == (PANEL + CAPTION, 2 * PANEL + 4, 3)
     assert _silhouette_iou(good) > 0.6 > _silhouette_iou(bad) + 0.2

@@ -107,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--pictures",
         type=Path,
         metavar="DIR",
-        help="draw each executed plan's built tool beside its reference, a PNG per trial",
+        help="draw the built tool beside its reference for every plan whose picks reached "
+        "pybullet, a PNG each",
     )
     s.set_defaults(func=run_sim)
     return parser
@@ -205,7 +206,7 @@ def run_plan(args: argparse.Namespace) -> int:
 
 
 def run_sim(args: argparse.Namespace) -> int:
-    from .trials import ORACLE, markdown_table, report, run_trials, source_label, tasks_of
+    from .trials import ORACLE, built_line, markdown_table, report, run_trials, tasks_of
 
     sources = ([ORACLE] if args.oracle else []) + list(args.ckpt)
     if not sources:
@@ -258,13 +259,9 @@ def run_sim(args: argparse.Namespace) -> int:
     table = markdown_table(result_runs)
     args.out.with_suffix(".md").write_text(table)
     print(table, end="")
-    for run in result_runs:
-        total = run["total"]
-        built = f"built {total['successes']} of {total['trials']} samples"
-        print(f"{source_label(run['source'])}: {built} ({100 * total['rate']:.1f} %)")
-    if args.pictures:
-        print(f"pictures of the built tools beside their references in {args.pictures}/")
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+    for run in result_runs:
+        print(built_line(run))
     errors = [e for run in result_runs for e in run["errors"]]
     if errors:
         first = errors[0]

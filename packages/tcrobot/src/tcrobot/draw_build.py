@@ -37,9 +37,10 @@ def _to_pixels(polygons: list[np.ndarray], centre: np.ndarray, scale: float) -> 
 
 
 def draw_build(
-    parts: list[m3d.Manifold], reference: m3d.Manifold, iou: float, success: bool
+    parts: list[m3d.Manifold], reference: m3d.Manifold, iou: float, failure: str | None
 ) -> np.ndarray:
-    """The picture as a BGR image: the reference on the left, the built tool on the right."""
+    """The picture as a BGR image: the reference on the left, the built tool on the right.
+    `failure` is the outcome's reason (None: built); one other than the IoU is captioned."""
     shapes = [_outlines(reference)] + [_outlines(p) for p in parts]
     points = np.concatenate([p for polys in shapes for p in polys if len(p)])
     lo, hi = points.min(axis=0), points.max(axis=0)
@@ -55,15 +56,19 @@ def draw_build(
         cv2.putText(panel, name, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, WHITE, 1, cv2.LINE_AA)
     picture = np.concatenate([left, np.full((PANEL, 4, 3), 80, np.uint8), right], axis=1)
     strip = np.zeros((CAPTION, picture.shape[1], 3), np.uint8)
-    caption = f"IoU {iou:.2f}: " + ("built" if success else "not built")
-    cv2.putText(
-        strip, caption, (8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.55, GREEN if success else RED, 1,
-        cv2.LINE_AA,
-    )  # fmt: skip
+    caption = f"IoU {iou:.2f}: " + ("built" if failure is None else "not built")
+    if failure is not None and not failure.startswith("IoU"):
+        caption += f" ({failure})"
+    colour = GREEN if failure is None else RED
+    cv2.putText(strip, caption, (8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.55, colour, 1, cv2.LINE_AA)
     return np.concatenate([picture, strip], axis=0)
 
 
 def write_build_picture(
-    path: str | Path, parts: list[m3d.Manifold], reference: m3d.Manifold, iou: float, success: bool
+    path: str | Path,
+    parts: list[m3d.Manifold],
+    reference: m3d.Manifold,
+    iou: float,
+    failure: str | None,
 ) -> None:
-    save_png(path, draw_build(parts, reference, iou, success))
+    save_png(path, draw_build(parts, reference, iou, failure))

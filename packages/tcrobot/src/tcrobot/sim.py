@@ -44,7 +44,7 @@ class Outcome:
     problems: list[str] = field(default_factory=list)  # grasp or placement trouble seen
     built: list[int] = field(default_factory=list)  # the scene parts picked, as the plan's pair
     # world-from-part poses (4x4) of the built parts after placing, for pictures and checks
-    finals: list[np.ndarray] = field(default_factory=list, repr=False)
+    placed_poses: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
 
 
 def _pose(T: np.ndarray) -> tuple[list[float], list[float]]:

@@ -20,15 +20,15 @@ from pathlib import Path
 from typing import Any
 
 from tcgen import GeneratorConfig, Sample
-from tcgen.generate import generate_scene
+from tcgen.generate import Scene, generate_scene
 from tcgen.shards import DatasetError, ShardReader, resolve_shards
 
 from .draw_build import write_build_picture
 from .grasp import Gripper
 from .perception import PerceptionError
-from .plan import SNAP_TOLERANCE, make_plan
+from .plan import SNAP_TOLERANCE, Plan, make_plan
 from .prediction import Predict, PredictionError, load_model, oracle
-from .sim import SUCCESS_IOU, built_and_reference, execute
+from .sim import SUCCESS_IOU, Outcome, built_and_reference, execute
 
 ORACLE = "oracle"
 PART_COUNTS = ("3", "4", "5", "6")
@@ -102,8 +102,6 @@ class _Worker:
             return {**row, "success": False, "iou": 0.0, "reason": f"no plan: {e}"}
         planned = time.perf_counter()
         outcome = execute(scene, plan, self.gripper, self.strict)
-        if self.pictures is not None and outcome.finals:
-            row["picture"] = str(self._draw(base, scene, source, plan, outcome))
         row.update(
             pair=list(plan.pair),
             built=outcome.built,
@@ -116,17 +114,25 @@ class _Worker:
             plan_ms=round(1000 * (planned - predicted), 2),
             sim_ms=round(1000 * (time.perf_counter() - planned), 2),
         )
+        if self.pictures is not None and outcome.placed_poses:
+            try:
+                row["picture"] = str(self._draw(base, scene, source, plan, outcome))
+            except OSError as e:  # the trial stands; only its picture is missing
+                row["picture_error"] = str(e)
         return row
 
-    def _draw(self, base: dict[str, Any], scene, source: str, plan, outcome) -> Path:
-        """The built tool beside its reference, named by source, shard and scene."""
+    def _draw(
+        self, base: dict[str, Any], scene: Scene, source: str, plan: Plan, outcome: Outcome
+    ) -> Path:
+        """The built tool beside its reference, named by source, job folder, shard and scene."""
         assert self.pictures is not None
-        shard = Path(base["shard"]).stem
-        name = f"{source_label(source).replace('/', '-')}-{shard}-{base['scene_index']}.png"
+        shard = Path(base["shard"])
+        label = source_label(source).replace("/", "-")
+        path = self.pictures / f"{label}-{shard.parent.name}-{shard.stem}-{base['scene_index']}.png"
         pair = (outcome.built[0], outcome.built[1])
-        parts, reference = built_and_reference(scene, pair, outcome.finals, plan.build_point)
-        write_build_picture(self.pictures / name, parts, reference, outcome.iou, outcome.success)
-        return self.pictures / name
+        parts, reference = built_and_reference(scene, pair, outcome.placed_poses, plan.build_point)
+        write_build_picture(path, parts, reference, outcome.iou, outcome.reason)
+        return path
 
 
 _SETTINGS: tuple | None = None
@@ -187,8 +193,8 @@ def run_trials(
     pictures: Path | None = None,
 ) -> list[dict[str, Any]]:
     """One result row per (sample, source); `workers` > 1 runs spawned processes. With
-    `pictures`, every executed plan's built tool is drawn beside its reference in that folder
-    (its row's "picture").
+    `pictures`, every plan whose picks reached pybullet has its built tool drawn beside its
+    reference in that folder (its row's "picture").
 
     A sample that cannot be read (a corrupt chunk) or whose trial raises is an error row, and
     the others go on, so no failure loses the work done; a worker process that dies ends the
@@ -274,6 +280,20 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
     for s in summaries:
         lines.append(f"| {source_label(s['source'])} | {success_cells(s)} |")
     return "\n".join(lines) + "\n"
+
+
+def built_line(summary: dict[str, Any]) -> str:
+    """One source's count in words, and its best build's picture where one was drawn."""
+    total = summary["total"]
+    line = (
+        f"{source_label(summary['source'])}: built {total['successes']} of {total['trials']}"
+        f" samples ({100 * total['rate']:.1f}%)"
+    )
+    drawn = [r for r in summary["samples"] if "picture" in r]
+    if drawn:
+        best = max(drawn, key=lambda r: r["iou"])
+        line += f"; its best build (IoU {best['iou']:.2f}) beside its reference: {best['picture']}"
+    return line
 
 
 def success_cells(summary: dict[str, Any]) -> str:
