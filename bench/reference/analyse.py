@@ -67,9 +67,9 @@ def sim_outcome(row: dict) -> str:
 
 
 def smooth(values: list[float], window: int = 25) -> np.ndarray:
+    """A running mean, over at most an eighth of the points so a short log keeps its start."""
     v = np.asarray(values, dtype=np.float64)
-    if len(v) < window:
-        return v
+    window = min(window, max(1, len(v) // 8))
     return np.convolve(v, np.ones(window) / window, mode="valid")
 
 
