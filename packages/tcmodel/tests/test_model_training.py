@@ -7,10 +7,11 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 from tcmodel.checkpoint import CheckpointError
 from tcmodel.config import model_config
 from tcmodel.synthetic import make_sample, memory_dataset
-from tcmodel.train import TrainArgs, train
+from tcmodel.train import TrainArgs, TrainError, train
 
 
 def overfit(samples, out: Path, steps: int, val_every: int, **overrides) -> tuple[dict, float]:
@@ -87,9 +88,6 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
         steps = [int(r["step"]) for r in csv.DictReader(f)]
     assert steps == [1, 2, 3, 4, 5]
     assert (tmp_path / "metrics.csv").read_text().startswith(first)
-
-    import torch
-
     ckpt = torch.load(tmp_path / "last.pt", weights_only=True)
     assert ckpt["step"] == 5
     assert sum(p for _, p in ckpt["data_state"].values()) == 5 * 2  # 5 steps of batch 2
@@ -105,3 +103,31 @@ def test_resume_refuses_another_optimiser(shard_dir, tmp_path):
     with pytest.raises(CheckpointError, match=r"optimizer adamw \(now sgd\).*schedule cosine"):
         train(TrainArgs(resume=True, optimizer="sgd", schedule="constant", **{**base, "steps": 4}))
     assert train(TrainArgs(resume=True, **{**base, "steps": 4}))["steps"] == 4
+
+
+def test_detector_warmup_trains_the_detector_alone(shard_dir, tmp_path):
+    """In the warm-up the pair branch's losses count 0: its parameters get zero gradients while
+    the detector's do not; after it, both learn."""
+    from tcmodel.train import build, make_loader, train_one_step
+
+    args = TrainArgs(
+        shards=str(shard_dir), out=tmp_path, preset="tiny", batch_size=2, detector_warmup=1
+    )
+    run = build(args, None, torch.device("cpu"), 1, 0)
+    batches = iter(make_loader(args, run, None, torch.device("cpu")))
+
+    def gradient_norms() -> tuple[float, float]:
+        def norm(module: torch.nn.Module) -> float:
+            return sum(float(p.grad.abs().sum()) for p in module.parameters() if p.grad is not None)
+
+        pair = sum(norm(getattr(run.model, m)) for m in ("heads", "relation", "pair_shape"))
+        return pair, norm(run.model.rpn)
+
+    losses = train_one_step(run, args, next(batches))
+    pair, detector = gradient_norms()
+    assert pair == 0.0 and detector > 0 and losses["fitness"] > 0  # computed, logged, not learned
+    train_one_step(run, args, next(batches))
+    pair, detector = gradient_norms()
+    assert pair > 0 and detector > 0
+    with pytest.raises(TrainError, match="--detector-warmup -1"):
+        train(TrainArgs(shards=str(shard_dir), out=tmp_path, detector_warmup=-1))

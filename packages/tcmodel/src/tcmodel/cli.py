@@ -60,6 +60,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--warmup", type=int, default=200, help="steps of linear lr warm-up (at most steps/10)"
     )
+    p.add_argument(
+        "--detector-warmup",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the first N steps train the detector alone (the pair branch's losses count 0)",
+    )
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--augment", action="store_true", help="extra depth noise and zoom")
@@ -94,6 +101,7 @@ def _train(args: argparse.Namespace) -> int:
             optimizer=args.optimizer,
             schedule=args.schedule,
             warmup=args.warmup,
+            detector_warmup=args.detector_warmup,
             workers=args.workers,
             seed=args.seed,
             augment=args.augment,

@@ -49,6 +49,7 @@ class TrainArgs:
     momentum: float = 0.9
     schedule: str = "cosine"  # "cosine" (to zero at --steps) or "constant" (the paper's)
     warmup: int = 200  # steps of linear warm-up (at most a tenth of the run's steps)
+    detector_warmup: int = 0  # first steps that train the detector alone (the pair losses at 0)
     weight_decay: float = 1e-4
     clip: float = 10.0
     workers: int = 0
@@ -65,6 +66,9 @@ class TrainArgs:
     device: str = "auto"
     progress: bool = True
     model_overrides: dict[str, Any] = field(default_factory=dict)
+
+
+PAIR_LOSSES = ("fitness", "attach", "quaternion")  # the pair branch's, as Criterion names them
 
 
 class TrainError(ValueError):
@@ -258,7 +262,12 @@ def train_one_step(run: Run, args: TrainArgs, batch: Batch) -> dict[str, float]:
     """Forward, backward and an optimiser step on one batch, at the lr of `run.step`; returns
     the step's losses (and their sum, "loss") and advances `run.step`."""
     result = run.net(batch.tool, batch.parts, batch.targets, views=batch.views)
-    loss = torch.stack(list(result.losses.values())).sum()
+    # in the detector warm-up the pair branch's losses count 0 (not left out: DDP wants every
+    # parameter to get a gradient), so it learns nothing until the detector has begun to
+    pair_weight = 0.0 if run.step < args.detector_warmup else 1.0
+    loss = torch.stack(
+        [v * pair_weight if k in PAIR_LOSSES else v for k, v in result.losses.items()]
+    ).sum()
     if not math.isfinite(float(loss.detach())):
         raise TrainError(f"loss is {float(loss)} at step {run.step + 1}; lower --lr")
     for group in run.optimizer.param_groups:
@@ -422,6 +431,8 @@ def train(
 
     `dataset` and `val_samples` replace the shards named in `args` (tests use in-memory data).
     """
+    if args.detector_warmup < 0:
+        raise TrainError(f"--detector-warmup {args.detector_warmup}: a number of steps, >= 0")
     joined = torch.distributed.is_available() and torch.distributed.is_initialized()
     rank, world, local_rank = setup_distributed()
     device = pick_device(args.device, local_rank)
