@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from tcgen.config import GeneratorConfig
 from tcgen.library import tool_library
-from tcgen.symmetry import covers, find_symmetry, principal_frame, self_iou
+from tcgen.symmetry import MAX_GROUP, _closure, covers, find_symmetry, principal_frame, self_iou
 from tcgen.table import draw_table
 from tcgen.tools.base import Builder
 
@@ -131,3 +131,24 @@ def test_no_principal_flip_that_holds_is_missed(tables):
                     checked += 1
             _assert_turns_hold(solid, sym)
     assert checked > 0
+
+
+class _EveryTurnHolds:
+    """A checker for which every turn holds, as a very low threshold would have it."""
+
+    def holds(self, R: np.ndarray) -> bool:
+        return True
+
+
+def test_turns_that_close_into_no_group_stop_at_the_largest_one():
+    """A 3-fold turn about one axis and a 4-fold about a perpendicular one, both let through by a
+    low threshold, generate no finite group: the closure stops at MAX_GROUP turns (it ran without
+    end on a part at --symmetry-iou 0.85), while a true group closes by itself."""
+    third = Rotation.from_rotvec([2 * np.pi / 3, 0, 0]).as_matrix()
+    quarter = Rotation.from_rotvec([0, np.pi / 2, 0]).as_matrix()
+    assert len(_closure(_EveryTurnHolds(), [third, quarter])) == MAX_GROUP
+    assert len(_closure(_EveryTurnHolds(), [quarter])) == 3  # the square's other turns
+    cube = _closure(
+        _EveryTurnHolds(), [quarter, Rotation.from_rotvec([np.pi / 2, 0, 0]).as_matrix()]
+    )
+    assert len(cube) == 23  # the octahedral group but the identity

@@ -44,6 +44,9 @@ DEFAULT_MIN_IOU = 0.95
 # of procedural tools exact, so a round one needs no boolean
 REVOLUTION_DEGREES = (45.0, 30.0, 105.0)
 FOLDS = (2, 3, 4)
+# the largest finite group of 2-, 3- and 4-fold turns (the octahedral): past it, turns that hold
+# only to a low threshold generate no finite group, and closing them would never end
+MAX_GROUP = 24
 SAME_TURN_DEGREES = 1.0
 SAMPLE_POINTS = 512
 POINTS_REJECT_MARGIN = 0.075  # ten standard errors of the sampled share at a kept share 0.974
@@ -222,9 +225,12 @@ def _in_plane_flips(check: _Checker, k: int, n: int) -> list[np.ndarray]:
 
 
 def _closure(check: _Checker, generators: list[np.ndarray]) -> list[np.ndarray]:
+    """The generators' products that hold, closed under composition; stopped at MAX_GROUP
+    turns, since each one kept holds but a threshold well below 1 (`--symmetry-iou 0.85`) can
+    let through turns, about different axes, whose products never close."""
     group = [np.eye(3)]
     frontier = list(generators)
-    while frontier:
+    while frontier and len(group) <= MAX_GROUP:
         R = frontier.pop(0)
         if any(_same(R, G) for G in group):
             continue
