@@ -158,8 +158,9 @@ def main() -> None:
             by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
             sim = sims.get((v, sample.scene_index))
             if kind == "correct" and sim is not None:
-                in_sim[sim_outcome(sim)] += 1
-                if sim_outcome(sim) == "not built" and v == args.picture_of and "picture" in sim:
+                built = sim_outcome(sim)
+                in_sim[built] += 1
+                if built == "not built" and v == args.picture_of and "picture" in sim:
                     not_built.append(Path(sim["picture"]))
             if v == args.picture_of and kind in drawn and len(drawn[kind]) < args.rows:
                 drawn[kind].append(panel(sample, prediction, kind))

@@ -143,12 +143,11 @@ def breakdown(reports: list[dict], key: str) -> str:
 def outcomes(failures: dict) -> str:
     """Each run's test samples by outcome, and the right pairs by what the simulation made of
     them where it ran."""
-    kinds = ("correct", "tool missed", "part missed", "wrong pair")
-    sims = ("built", "not built", "no plan")
-    rows = [
-        "| Algorithm | " + " | ".join(kinds) + " | correct: " + " | ".join(sims) + " |",
-        "|" + "---|" * (1 + len(kinds) + len(sims)),
-    ]
+    # the kinds as analyse.py wrote them, in its order
+    first = next(failures[v] for v in ORDER if v in failures)
+    kinds, sims = list(first["outcomes"]), list(first.get("correct_in_sim", {}))
+    head = kinds + [f"correct: {k}" if i == 0 else k for i, k in enumerate(sims)]
+    rows = ["| Algorithm | " + " | ".join(head) + " |", "|" + "---|" * (1 + len(head))]
     for v in ORDER:
         if v in failures:
             o, built = failures[v]["outcomes"], failures[v].get("correct_in_sim", {})

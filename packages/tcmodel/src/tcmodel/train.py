@@ -28,6 +28,7 @@ from .config import ModelConfig, model_config
 from .data import Augment, Batch, DataState, ShardDataset, collate, resolve
 from .evaluate import evaluate
 from .model import TCGRCNN
+from .model.losses import PAIR_LOSSES
 from .predict import Predictor
 
 LOSS_KEYS = ("rpn_objectness", "rpn_box", "box_class", "box_reg", "fitness", "attach", "quaternion")
@@ -66,9 +67,6 @@ class TrainArgs:
     device: str = "auto"
     progress: bool = True
     model_overrides: dict[str, Any] = field(default_factory=dict)
-
-
-PAIR_LOSSES = ("fitness", "attach", "quaternion")  # the pair branch's, as Criterion names them
 
 
 class TrainError(ValueError):

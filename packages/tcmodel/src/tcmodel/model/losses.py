@@ -158,12 +158,15 @@ def fitness_loss(log_scores: Tensor, target_rows: Tensor) -> Tensor:
     return -log_scores[target_rows].mean()
 
 
+PAIR_LOSSES = ("fitness", "attach", "quaternion")  # what `Criterion` returns, by name
+
+
 class Criterion(nn.Module):
     """Pair-branch losses from a `TCOutput` computed on ground-truth boxes."""
 
     def __init__(self, fitness: float = 1.0, attach: float = 1.0, quaternion: float = 1.0) -> None:
         super().__init__()
-        self.weights = {"fitness": fitness, "attach": attach, "quaternion": quaternion}
+        self.weights = dict(zip(PAIR_LOSSES, (fitness, attach, quaternion), strict=True))
 
     def object_losses(
         self, objects: ObjectGeometry, targets: list[dict[str, Tensor]]
