@@ -3,7 +3,10 @@ part's rotation error (symmetry-forgiving) and attach-point error on held-out sa
 quick stage before training the whole model.
 
     .venv/bin/python bench/geometry/branch_alone.py --train /work/runs/geo/train \
-        --test /work/runs/geo/test --minutes 10 [--geometry table|crop]
+        --test /work/runs/geo/test --steps 800 [--minutes M] [--geometry table|crop]
+
+A run stops at --steps, or after --minutes if that is given and comes first; with neither it
+runs ten minutes.
 """
 
 from __future__ import annotations
@@ -65,8 +68,8 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--train", required=True)
     p.add_argument("--test", required=True)
-    p.add_argument("--minutes", type=float, default=10.0)
-    p.add_argument("--steps", type=int, default=None, help="stop here if sooner")
+    p.add_argument("--minutes", type=float, default=None, help="stop here if sooner")
+    p.add_argument("--steps", type=int, default=None)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--test-samples", type=int, default=200)
@@ -75,6 +78,8 @@ def main() -> None:
     p.add_argument("--geometry", default="table", choices=sorted(GEOMETRY_BRANCHES))
     p.add_argument("--table-width", type=int, default=32, help="the table-frame CNNs' width")
     a = p.parse_args()
+    if a.minutes is None:
+        a.minutes = float("inf") if a.steps else 10.0
     torch.manual_seed(a.seed)
     torch.set_num_threads(1)
     cfg = model_config(
@@ -112,8 +117,8 @@ def main() -> None:
         step += 1
         if step % 50 == 0:
             print(
-                f"step {step} t {time.monotonic() - start:.0f}s attach {float(attach):.3f} "
-                f"rot {float(rot):.3f}",
+                f"step {step} t {time.monotonic() - start:.0f}s attach {attach.item():.3f} "
+                f"rot {rot.item():.3f}",
                 flush=True,
             )
     minutes = (time.monotonic() - start) / 60
