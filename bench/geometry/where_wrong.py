@@ -34,7 +34,15 @@ def thickness(batch, depth_scale: float) -> torch.Tensor:
     owner = box_owners(boxes)
     centres = tables.under(box_rays(torch.cat(boxes), batch.views.parts_K[owner]), owner)
     maps = top_down(
-        xyz, tables.heights(xyz), tables, owner, centres, torch.zeros(len(owner)), 0.32, 48
+        xyz,
+        tables.heights(xyz),
+        tables,
+        batch.views.parts_K,
+        owner,
+        centres,
+        torch.zeros(len(owner)),
+        0.32,
+        48,
     )
     return maps[:, 0, 12:36, 12:36].flatten(1).quantile(0.98, dim=1)
 

@@ -24,7 +24,7 @@ from tcmodel.model.poses import (
     yaw_of,
 )
 from tcmodel.model.rotations import quaternion_to_matrix, rot_z
-from tcmodel.model.table import Tables, box_rays, fit_tables, points, top_down
+from tcmodel.model.table import Tables, box_rays, crop_windows, fit_tables, points, top_down
 from tcmodel.model.table_geometry import TableGeometry, pose_costs, project
 from tcmodel.model.tcgrcnn import GEOMETRY_WEIGHTS
 
@@ -111,7 +111,7 @@ def test_a_top_down_crop_is_metric_and_turns_the_scene_back(angle):
     )
     side, size = 0.24, 48
     crop = top_down(
-        xyz, heights, tables, torch.tensor([0]), centre, torch.tensor([angle]), side, size
+        xyz, heights, tables, K[None], torch.tensor([0]), centre, torch.tensor([angle]), side, size
     )[0, 0]
     cells = crop > 0.2
     cell_area = (side / size) ** 2
@@ -128,6 +128,53 @@ def test_a_top_down_crop_is_metric_and_turns_the_scene_back(angle):
     c, s = math.cos(angle), math.sin(angle)
     expected = torch.tensor([c * offset[0] + s * offset[1], -s * offset[0] + c * offset[1]])
     torch.testing.assert_close(seen, expected, atol=0.01, rtol=0)
+
+
+def tilted_scene(tilt_deg: float) -> torch.Tensor:
+    """(1, h, w, 3) points of a camera 0.6 m above a table it looks at tilted by `tilt_deg`
+    about its x axis, with ten random blocks 1-6 cm tall on it."""
+    g = torch.Generator().manual_seed(5)
+    h, w = 192, 256
+    v, u = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    rays = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones(h, w)], -1)
+    t = math.radians(tilt_deg)
+    normal = torch.tensor([0.0, -math.sin(t), -math.cos(t)])  # towards the camera
+    height = torch.zeros(h, w)
+    for _ in range(10):
+        v0, u0 = (
+            int(torch.randint(0, h - 30, (1,), generator=g)),
+            int(torch.randint(0, w - 30, (1,), generator=g)),
+        )
+        height[v0 : v0 + 30, u0 : u0 + 20] = 0.01 + 0.05 * float(torch.rand(1, generator=g))
+    # the point on each ray `height` above the plane n . X + 0.6 = 0
+    depth = (0.6 - height) / -(rays * normal).sum(-1)
+    return (rays * depth[..., None])[None]
+
+
+@pytest.mark.parametrize("tilt", [0.0, 30.0])
+def test_a_crop_window_holds_every_pixel_that_lands_in_the_crop(tilt):
+    """`top_down` reads only each crop's window of pixels: every pixel whose point lies over the
+    crop's turned square is inside it, and the window is smaller than the image."""
+    xyz = tilted_scene(tilt)
+    tables = fit_tables(xyz)
+    g = torch.Generator().manual_seed(0)
+    n = 12
+    pixels = torch.rand(n, 2, generator=g) * torch.tensor([256.0, 192.0])
+    rays = box_rays(torch.cat([pixels, pixels + 1], 1), K.expand(n, 3, 3))
+    owner = torch.zeros(n, dtype=torch.long)
+    centres = tables.under(rays, owner)
+    angles = torch.rand(n, generator=g) * 2 * math.pi
+    side = 0.2
+    windows = crop_windows(xyz, tables, K[None], owner, centres, angles, side)
+    for (v0, v1, u0, u1), centre, angle in zip(windows, centres, angles, strict=True):
+        local = (xyz[0] - centre) @ tables.frames[0, :, :2]
+        turned = local @ rot_z(-angle)[:2, :2].T
+        over = (turned.abs() < side / 2).all(-1)
+        window = torch.zeros_like(over)
+        window[v0:v1, u0:u1] = True
+        assert over.any()
+        assert not (over & ~window).any()
+        assert (v1 - v0) * (u1 - u0) < 0.5 * 256 * 192
 
 
 def test_answers_equal_to_the_labels_give_the_labels_back(batch):

@@ -20,6 +20,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from .rotations import rot_z
+
 PLANE_STEP = 2  # every second pixel each way is plenty for three plane parameters
 PLANE_BANDS = (0.03, 0.01, 0.005)  # m: each refit keeps the points this near the last plane
 
@@ -158,10 +160,60 @@ def box_rays(boxes: Tensor, K: Tensor) -> Tensor:
 
 
 @torch.no_grad()
+def crop_windows(
+    xyz: Tensor,
+    tables: Tables,
+    K: Tensor,
+    owner: Tensor,
+    centres: Tensor,
+    angles: Tensor,
+    side: float,
+) -> list[tuple[int, int, int, int]]:
+    """Per crop, the pixel rows and columns (v0, v1, u0, u1) that can hold one of its points.
+
+    A point lands in a crop only if it lies over the crop's square on the table, at a height
+    between its image's lowest and highest; that region is a convex box in front of the camera,
+    so every such pixel lies inside the bounds of the box's eight projected corners. A box
+    reaching behind the camera gets the whole image."""
+    h, w = xyz.shape[1:3]
+    half = side / 2 * 1.01  # a hair wider: a point on the square's edge is not lost to rounding
+    frames = tables.frames[owner]
+    heights = tables.heights(xyz).flatten(1)
+    low, high = heights.amin(1)[owner], heights.amax(1)[owner]
+    signs = torch.tensor(
+        [[a, b] for a in (-1.0, 1.0) for b in (-1.0, 1.0)], device=K.device, dtype=K.dtype
+    )
+    square = (signs * half) @ rot_z(angles)[:, :2, :2].transpose(1, 2)  # (N, 4, 2) table offsets
+    across = square @ frames[..., :2].transpose(1, 2)  # (N, 4, 3) camera frame
+    normal = frames[..., 2][:, None]
+    corners = centres[:, None] + torch.cat(
+        [across + low[:, None, None] * normal, across + high[:, None, None] * normal], 1
+    )
+    z = corners[..., 2]
+    Kn = K[owner]
+    u = Kn[:, 0, 0, None] * corners[..., 0] / z.clamp(min=1e-6) + Kn[:, 0, 2, None]
+    v = Kn[:, 1, 1, None] * corners[..., 1] / z.clamp(min=1e-6) + Kn[:, 1, 2, None]
+    behind = (z <= 1e-6).any(1).tolist()
+    bounds = torch.stack(
+        [v.amin(1).floor() - 1, v.amax(1).ceil() + 2, u.amin(1).floor() - 1, u.amax(1).ceil() + 2],
+        1,
+    ).tolist()
+    windows = []
+    for (v0, v1, u0, u1), back in zip(bounds, behind, strict=True):
+        if back:
+            windows.append((0, h, 0, w))
+        else:
+            v0, v1 = int(min(max(v0, 0), h)), int(min(max(v1, 0), h))
+            u0, u1 = int(min(max(u0, 0), w)), int(min(max(u1, 0), w))
+            windows.append((v0, v1, u0, u1))
+    return windows
+
+
 def top_down(
     xyz: Tensor,
     heights: Tensor,
     tables: Tables,
+    K: Tensor,
     owner: Tensor,
     centres: Tensor,
     angles: Tensor,
@@ -169,26 +221,29 @@ def top_down(
     size: int,
 ) -> Tensor:
     """Orthographic height maps (N, 1, size, size) of `side` metres about each table point
-    `centres` (N, 3) of image `owner`, turned by `angles` (N,) about the table's normal: cell
-    (row i, column j) holds the highest point above table offset Rz(angle) (x_j, y_i). Every
-    pixel of the image is dropped into its cell; a cell no pixel reached (between sparse pixels)
-    takes its neighbours' highest, then the table's 0. Heights are in the input's units
-    (`heights` as given)."""
-    n = len(owner)
-    frames = tables.frames[owner]  # (N, 3, 3) camera_from_table
-    p = xyz[owner].flatten(1, 2) - centres[:, None]  # (N, hw, 3)
-    local = p @ frames[..., :2]  # (N, hw, 2) table x, y
-    cos, sin = angles.cos()[:, None], angles.sin()[:, None]
-    x = cos * local[..., 0] + sin * local[..., 1]  # the offset turned by -angle
-    y = -sin * local[..., 0] + cos * local[..., 1]
-    col = ((x / side + 0.5) * size).floor()
-    row = ((y / side + 0.5) * size).floor()
-    inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
-    cell = (row * size + col).clamp(0, size * size - 1).long()
-    value = torch.where(inside, heights[owner].flatten(1), torch.full_like(x, -math.inf))
-    grid = torch.full((n, size * size), -math.inf, device=xyz.device, dtype=xyz.dtype)
-    grid.scatter_reduce_(1, cell, value, reduce="amax")
-    grid = grid.view(n, 1, size, size)
+    `centres` (N, 3) of image `owner` (camera `K`, (B, 3, 3)), turned by `angles` (N,) about the
+    table's normal: cell (row i, column j) holds the highest point above table offset
+    Rz(angle) (x_j, y_i). Every pixel that can reach the crop (`crop_windows`) is dropped into
+    its cell; a cell no pixel reached (between sparse pixels) takes its neighbours' highest, then
+    the table's 0. Heights are in the input's units (`heights` as given)."""
+    windows = crop_windows(xyz, tables, K, owner, centres, angles, side)
+    # every point's table-plane (x, y) once per image, then per crop an affine map to its cells
+    plane = (xyz - tables.origin[:, None, None]) @ tables.frames[:, None, :, :2]
+    xs, ys = plane[..., 0], plane[..., 1]
+    centred = ((centres - tables.origin[owner])[:, None] @ tables.frames[owner, :, :2])[:, 0]
+    scale = size / side
+    grid = torch.full((len(owner), size * size), -math.inf, device=xyz.device, dtype=xyz.dtype)
+    for k, (o, (v0, v1, u0, u1), angle, (cx, cy)) in enumerate(
+        zip(owner.tolist(), windows, angles.tolist(), centred.tolist(), strict=True)
+    ):
+        x, y = xs[o, v0:v1, u0:u1] - cx, ys[o, v0:v1, u0:u1] - cy
+        c, s = math.cos(angle) * scale, math.sin(angle) * scale
+        col = (x * c + y * s).add_(size / 2).floor_()  # the offset turned by -angle
+        row = (y * c - x * s).add_(size / 2).floor_()
+        inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
+        cell = (row[inside] * size + col[inside]).long()
+        grid[k].scatter_reduce_(0, cell, heights[o, v0:v1, u0:u1][inside], "amax")
+    grid = grid.view(-1, 1, size, size)
     filled = F.max_pool2d(grid, 3, 1, 1)
     grid = torch.where(grid.isinf(), filled, grid)
     return torch.where(grid.isinf(), torch.zeros_like(grid), grid)

@@ -135,12 +135,12 @@ class TableGeometry(nn.Module):
         # a first look finds the heading modulo a half turn; the second reads a crop turned onto
         # it, so that face and end are told apart on a part lying along the crop's x axis
         axis, _ = self.look(
-            top_down(xyz, heights, tables, owner, centres, angles, side, CROP), nets[0]
+            top_down(xyz, heights, tables, K, owner, centres, angles, side, CROP), nets[0]
         )
         turned = angles + axis_angle(axis.detach())
         if self.training:  # the first look is a few degrees off: the second learns to correct it
             turned = turned + torch.randn_like(turned) * AXIS_NOISE
-        maps = top_down(xyz, heights, tables, owner, centres, turned, side, CROP)
+        maps = top_down(xyz, heights, tables, K, owner, centres, turned, side, CROP)
         out, embedding = self.look(maps, nets[1])
         n = len(out)
         widths = list(WIDTHS.values()) + ([ATTACH] if attach else [])
