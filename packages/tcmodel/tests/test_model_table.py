@@ -14,6 +14,7 @@ from tcgen import GeneratorConfig
 from tcgen.generate import generate_sample
 from tcmodel.config import model_config
 from tcmodel.data import collate, encode
+from tcmodel.model import table
 from tcmodel.model.losses import Criterion, pad_cat
 from tcmodel.model.poses import (
     REST,
@@ -175,6 +176,27 @@ def test_a_crop_window_holds_every_pixel_that_lands_in_the_crop(tilt):
         assert over.any()
         assert not (over & ~window).any()
         assert (v1 - v0) * (u1 - u0) < 0.5 * 256 * 192
+
+
+@pytest.mark.parametrize("tilt, lift", [(0.0, 0.0), (30.0, 0.0), (30.0, 0.05)])
+def test_top_down_reads_the_same_maps_from_the_windows_as_from_every_pixel(tilt, lift, monkeypatch):
+    """Reading only the windows changes no cell, with the crop centres on the table or `lift`
+    metres above it."""
+    xyz = tilted_scene(tilt)
+    tables = fit_tables(xyz)
+    heights = tables.heights(xyz)
+    g = torch.Generator().manual_seed(1)
+    n = 8
+    pixels = torch.rand(n, 2, generator=g) * torch.tensor([256.0, 192.0])
+    owner = torch.zeros(n, dtype=torch.long)
+    rays = box_rays(torch.cat([pixels, pixels + 1], 1), K.expand(n, 3, 3))
+    centres = tables.under(rays, owner) + lift * tables.normal[owner]
+    angles = torch.rand(n, generator=g) * 2 * math.pi
+    args = (xyz, heights, tables, K[None], owner, centres, angles, 0.2, 48)
+    windowed = top_down(*args)
+    monkeypatch.setattr(table, "crop_windows", lambda *a: [(0, 192, 0, 256)] * n)
+    assert torch.equal(windowed, top_down(*args))
+    assert (windowed > 0.005).any()
 
 
 def test_answers_equal_to_the_labels_give_the_labels_back(batch):

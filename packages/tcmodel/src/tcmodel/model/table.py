@@ -173,17 +173,18 @@ def crop_windows(
 
     A point lands in a crop only if it lies over the crop's square on the table, at a height
     between its image's lowest and highest; that region is a convex box in front of the camera,
-    so every such pixel lies inside the bounds of the box's eight projected corners. A box
-    reaching behind the camera gets the whole image."""
+    so every such pixel lies inside the bounds of the box's eight projected corners (`xyz` must
+    be the back-projection through `K`, as `points` makes it). A box reaching behind the camera,
+    or an image with a point that is not finite, gets the whole image."""
     h, w = xyz.shape[1:3]
-    half = side / 2 * 1.01  # a hair wider: a point on the square's edge is not lost to rounding
     frames = tables.frames[owner]
     heights = tables.heights(xyz).flatten(1)
-    low, high = heights.amin(1)[owner], heights.amax(1)[owner]
+    lift = ((centres - tables.origin[owner]) * tables.normal[owner]).sum(-1)  # 0 on the table
+    low, high = heights.amin(1)[owner] - lift, heights.amax(1)[owner] - lift
     signs = torch.tensor(
-        [[a, b] for a in (-1.0, 1.0) for b in (-1.0, 1.0)], device=K.device, dtype=K.dtype
+        [[a, b] for a in (-1.0, 1.0) for b in (-1.0, 1.0)], device=xyz.device, dtype=xyz.dtype
     )
-    square = (signs * half) @ rot_z(angles)[:, :2, :2].transpose(1, 2)  # (N, 4, 2) table offsets
+    square = (signs * side / 2) @ rot_z(angles)[:, :2, :2].transpose(1, 2)  # (N, 4, 2) on the table
     across = square @ frames[..., :2].transpose(1, 2)  # (N, 4, 3) camera frame
     normal = frames[..., 2][:, None]
     corners = centres[:, None] + torch.cat(
@@ -193,11 +194,12 @@ def crop_windows(
     Kn = K[owner]
     u = Kn[:, 0, 0, None] * corners[..., 0] / z.clamp(min=1e-6) + Kn[:, 0, 2, None]
     v = Kn[:, 1, 1, None] * corners[..., 1] / z.clamp(min=1e-6) + Kn[:, 1, 2, None]
-    behind = (z <= 1e-6).any(1).tolist()
     bounds = torch.stack(
         [v.amin(1).floor() - 1, v.amax(1).ceil() + 2, u.amin(1).floor() - 1, u.amax(1).ceil() + 2],
         1,
-    ).tolist()
+    )
+    behind = ((z <= 1e-6).any(1) | ~bounds.isfinite().all(1)).tolist()
+    bounds = bounds.nan_to_num(0.0, 0.0, 0.0).tolist()
     windows = []
     for (v0, v1, u0, u1), back in zip(bounds, behind, strict=True):
         if back:
@@ -209,6 +211,7 @@ def crop_windows(
     return windows
 
 
+@torch.no_grad()
 def top_down(
     xyz: Tensor,
     heights: Tensor,
