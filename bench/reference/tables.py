@@ -4,7 +4,9 @@
 
 Reads `table1.json` and `table1_gt.json` (`recipe.sh eval`), `table2.json` (`recipe.sh sim`),
 the seed study's `seeds.json` and `seeds_gt.json` (`recipe.sh eval`) and, if present,
-`failures.json` (`analyse.py`); prints the tables.
+`failures.json` (`analyse.py`); prints the tables. With `--before DIR`, the same files of the
+runs at an earlier step (copied there before they were resumed), each run's figures then and
+now.
 """
 
 from __future__ import annotations
@@ -156,15 +158,51 @@ def outcomes(failures: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
+def by_run(reports: list[dict]) -> dict[str, dict]:
+    """Reports keyed by their run's folder name (a run may be in table1 and in seeds)."""
+    return {Path(r["ckpt"]).parent.name: r for r in reports}
+
+
+def longer(before: dict[str, list], now: dict[str, list]) -> str:
+    """Each run's figures at the earlier step and now: what the extra steps did. `before` and
+    `now` hold the reports on the model's own boxes ("own"), on the labels' ("gt") and the
+    simulation's runs ("sim")."""
+    columns = ("ATS", "labels' boxes: ATS", "ATS-T(0.9)", "APE (px)", "rot median", "box AP50")
+    rows = [
+        "| run | " + " | ".join(columns) + " | built in sim |",
+        "|" + "---|" * (len(columns) + 2),
+    ]
+
+    def figures(sets: dict[str, list], run: str) -> list[float] | None:
+        own, gt = by_run(sets["own"]).get(run), by_run(sets["gt"]).get(run)
+        if own is None or gt is None:
+            return None
+        built = {Path(r["source"]).parent.name: r for r in sets["sim"] if r["source"] != "oracle"}
+        return [
+            100 * own["ats"], 100 * gt["ats"], 100 * own["ats_t"]["0.9"], own["ape_px"],
+            own["rot_deg_median"], 100 * own["box_ap50"],
+            100 * built[run]["total"]["rate"] if run in built else float("nan"),
+        ]  # fmt: skip
+
+    for run in by_run(now["own"]):
+        then, later = figures(before, run), figures(now, run)
+        if then is None or later is None:
+            continue
+        cells = " | ".join(f"{a:.1f} -> {b:.1f}" for a, b in zip(then, later, strict=True))
+        rows.append(f"| {run} | {cells} |")
+    return "\n".join(rows) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ref", type=Path, default=Path("runs/reference"))
     ap.add_argument("--figures", type=Path, default=Path("docs/images/results"))
     ap.add_argument("--width", type=int, default=320, help="image width of the test set")
+    ap.add_argument("--before", type=Path, help="the same runs' files at an earlier step")
     args = ap.parse_args()
 
-    def read(name: str):
-        path = args.ref / name
+    def read(name: str, folder: Path | None = None):
+        path = (folder or args.ref) / name
         return json.loads(path.read_text()) if path.exists() else None
 
     reports = read("table1.json")
@@ -177,6 +215,16 @@ def main() -> None:
     seeds, seeds_gt = read("seeds.json"), read("seeds_gt.json")
     if seeds is not None and seeds_gt is not None:
         print("## Seed study\n\n" + seed_study(seeds, seeds_gt, sims))
+    if args.before is not None:
+        sets = {}
+        for key, folder in (("before", args.before), ("now", args.ref)):
+            sets[key] = {
+                "own": (read("table1.json", folder) or []) + (read("seeds.json", folder) or []),
+                "gt": (read("table1_gt.json", folder) or [])
+                + (read("seeds_gt.json", folder) or []),
+                "sim": (read("table2.json", folder) or {"runs": []})["runs"],
+            }
+        print(f"## Then ({args.before}) and now\n\n" + longer(sets["before"], sets["now"]))
     print("## ATS by part count\n\n" + breakdown(reports, "by_parts"))
     print("## ATS by tool family\n\n" + breakdown(reports, "by_family"))
     failures = args.figures / "failures.json"
