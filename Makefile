@@ -35,18 +35,18 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 
 demo: $(STAMP)
-	$(VENV)/bin/tcgen shard --n 24 --shard-size 24 --resolution 320x240 --out $(DEMO_OUT)/shards
+	$(VENV)/bin/tcgen shard --n 48 --shard-size 48 --resolution 320x240 --out $(DEMO_OUT)/shards
 	$(VENV)/bin/tcgen inspect $(DEMO_OUT)/shards
 	$(VENV)/bin/tcgen preview $(DEMO_OUT)/shards --index 0 --out $(DEMO_OUT)/preview.png
 	$(VENV)/bin/tcmodel predict --shard $(DEMO_OUT)/shards/shard-000000.mcap --index 0 > $(DEMO_OUT)/prediction-0.json
 	@# exit status 1: a plan was written but cannot be executed (its problems say why)
 	for i in 0 1 2 3; do $(VENV)/bin/tcrobot plan --shard $(DEMO_OUT)/shards --index $$i \
 		--out $(DEMO_OUT)/plan-$$i.json --picture $(DEMO_OUT)/plan-$$i.png || test $$? -eq 1; done
-	@echo "demo: 24 samples in $(DEMO_OUT)/shards; sample 0 drawn in $(DEMO_OUT)/preview.png;"
+	@echo "demo: 48 samples in $(DEMO_OUT)/shards; sample 0 drawn in $(DEMO_OUT)/preview.png;"
 	@echo "      the shipped model's plans for samples 0-3 in $(DEMO_OUT)/plan-*.png;"
 	@echo "      now every sample planned, built in pybullet and drawn beside its reference in $(DEMO_OUT)/built/:"
 	$(VENV)/bin/tcrobot sim --ckpt $(CHECKPOINT) --oracle --shards $(DEMO_OUT)/shards \
-		--out $(DEMO_OUT)/sim.json --workers 1 --pictures $(DEMO_OUT)/built
+		--out $(DEMO_OUT)/sim.json --workers 2 --pictures $(DEMO_OUT)/built
 
 # the small shard under datasets/samples that the docs and quick tries use
 sample-shard: $(STAMP)
