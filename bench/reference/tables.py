@@ -107,8 +107,19 @@ def seed_study(reports: list[dict], gt_reports: list[dict], sims: list[dict]) ->
     return "\n".join(rows) + "\n"
 
 
+def roles_filled(run: dict) -> str:
+    """Builds whose two picked parts are a pair the labels give a fitness > 0 (they fill the two
+    roles of a construction), of all builds: the simulator passes any tool at IoU >= 0.5, and a
+    large right part with a wrong small one can reach that."""
+    built = [s for s in run["samples"] if s.get("success")]
+    return f"{sum(1 for s in built if s['fitness'] > 0)} of {len(built)}"
+
+
 def table2(runs: list[dict]) -> str:
-    rows = ["| Algorithm | | 3 | 4 | 5 | 6 | Total |", "|" + "---|" * 7]
+    rows = [
+        "| Algorithm | | 3 | 4 | 5 | 6 | Total | of the builds, a pair that fills the roles |",
+        "|" + "---|" * 8,
+    ]
 
     by_source = {Path(r["source"]).parent.name: r for r in runs if r["source"] != "oracle"}
     for v in ORDER:
@@ -116,13 +127,16 @@ def table2(runs: list[dict]) -> str:
         rows.append(
             f"| {PAPER_NAMES[v]} | paper (Baxter) | "
             + " | ".join(f"{s}/10" for s in p)
-            + f" | {100 * sum(p) / 40:.1f}% |"
+            + f" | {100 * sum(p) / 40:.1f}% | |"
         )
         if v in by_source:
-            rows.append(f"| | **ours** (sim) | {success_cells(by_source[v])} |")
+            run = by_source[v]
+            rows.append(f"| | **ours** (sim) | {success_cells(run)} | {roles_filled(run)} |")
     for r in runs:
         if r["source"] == "oracle":
-            rows.append(f"| oracle (the labels) | ours (sim) | {success_cells(r)} |")
+            rows.append(
+                f"| oracle (the labels) | ours (sim) | {success_cells(r)} | {roles_filled(r)} |"
+            )
     return "\n".join(rows) + "\n"
 
 
