@@ -47,16 +47,30 @@ def thickness(batch, depth_scale: float) -> torch.Tensor:
     return maps[:, 0, 12:36, 12:36].flatten(1).quantile(0.98, dim=1)
 
 
+def branch_weights(path: str) -> dict[str, torch.Tensor]:
+    """A branch's state dict from `branch_alone.py --out`, or the `geometry.` weights of a
+    whole model's training checkpoint (`RUN/last.pt`)."""
+    saved = torch.load(path, map_location="cpu", weights_only=True)
+    if "model" not in saved:
+        return saved
+    prefix = "geometry."
+    return {k[len(prefix) :]: v for k, v in saved["model"].items() if k.startswith(prefix)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("--branch", required=True, help="a table-frame branch's state dict")
+    p.add_argument(
+        "--branch",
+        required=True,
+        help="a table-frame branch's state dict, or a training checkpoint whose branch to score",
+    )
     p.add_argument("--shards", required=True)
     p.add_argument("--samples", type=int, default=160)
     a = p.parse_args()
     torch.set_num_threads(1)
     cfg = model_config("tc-grcnn-sr", "small", geometry="table")
     branch = TableGeometry(cfg)
-    branch.load_state_dict(torch.load(a.branch, map_location="cpu", weights_only=True))
+    branch.load_state_dict(branch_weights(a.branch))
     branch.eval()
     data = ShardDataset(a.shards, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
     loader = torch.utils.data.DataLoader(data, batch_size=8, collate_fn=collate)
