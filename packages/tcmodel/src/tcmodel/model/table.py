@@ -159,6 +159,22 @@ def box_rays(boxes: Tensor, K: Tensor) -> Tensor:
     return torch.stack([u, v, torch.ones_like(u)], -1)
 
 
+NEAREST_Z = 1e-3  # m: `project` takes a point nearer the camera than this to be this near
+
+
+def project(xyz: Tensor, K: Tensor) -> Tensor:
+    """(N, ..., 3) camera-frame points, each row's (N, 3, 3) K -> (N, ..., 2) pixels."""
+    K = K.view(len(K), *([1] * (xyz.dim() - 2)), 3, 3)
+    z = xyz[..., 2].clamp(min=NEAREST_Z)
+    return torch.stack(
+        [
+            K[..., 0, 0] * xyz[..., 0] / z + K[..., 0, 2],
+            K[..., 1, 1] * xyz[..., 1] / z + K[..., 1, 2],
+        ],
+        -1,
+    )
+
+
 @torch.no_grad()
 def crop_windows(
     xyz: Tensor,
@@ -190,24 +206,14 @@ def crop_windows(
     corners = centres[:, None] + torch.cat(
         [across + low[:, None, None] * normal, across + high[:, None, None] * normal], 1
     )
-    z = corners[..., 2]
-    Kn = K[owner]
-    u = Kn[:, 0, 0, None] * corners[..., 0] / z.clamp(min=1e-6) + Kn[:, 0, 2, None]
-    v = Kn[:, 1, 1, None] * corners[..., 1] / z.clamp(min=1e-6) + Kn[:, 1, 2, None]
-    bounds = torch.stack(
-        [v.amin(1).floor() - 1, v.amax(1).ceil() + 2, u.amin(1).floor() - 1, u.amax(1).ceil() + 2],
-        1,
-    )
-    behind = ((z <= 1e-6).any(1) | ~bounds.isfinite().all(1)).tolist()
-    bounds = bounds.nan_to_num(0.0, 0.0, 0.0).tolist()
-    windows = []
-    for (v0, v1, u0, u1), back in zip(bounds, behind, strict=True):
-        if back:
-            windows.append((0, h, 0, w))
-        else:
-            v0, v1 = int(min(max(v0, 0), h)), int(min(max(v1, 0), h))
-            u0, u1 = int(min(max(u0, 0), w)), int(min(max(u1, 0), w))
-            windows.append((v0, v1, u0, u1))
+    uv = project(corners, K[owner])  # (N, 8, 2)
+    lo, hi = uv.amin(1).floor() - 1, uv.amax(1).ceil() + 2
+    bounds = torch.stack([lo[:, 1], hi[:, 1], lo[:, 0], hi[:, 0]], 1)  # v0, v1, u0, u1
+    behind = ((corners[..., 2] <= NEAREST_Z).any(1) | ~bounds.isfinite().all(1)).tolist()
+    limits = torch.tensor([h, h, w, w], device=bounds.device, dtype=bounds.dtype)
+    bounds = bounds.nan_to_num(0.0, 0.0, 0.0).clamp(min=0).minimum(limits).long().tolist()
+    whole = (0, h, 0, w)
+    windows = [whole if back else tuple(b) for b, back in zip(bounds, behind, strict=True)]
     return windows
 
 

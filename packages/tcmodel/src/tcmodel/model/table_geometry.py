@@ -26,7 +26,7 @@ from ..config import ModelConfig
 from .geometry import CROP, CropNet, ObjectGeometry
 from .poses import CLASSES, ENDS, axis_angle, compose, decompose, end_of, yaw_of
 from .rotations import rot_z
-from .table import Scene, Views, box_owners, box_rays, scenes, top_down
+from .table import Scene, Views, box_owners, box_rays, project, scenes, top_down
 
 # metres: each crop also goes in as "higher than this" masks, one channel a level. Normalisation
 # layers take out a crop's overall scale, and with it how tall a part is, which is what tells the
@@ -79,14 +79,6 @@ class Poses:
         rows = torch.arange(len(face), device=face.device)
         local = (rot_z(yaw) @ self.attach[rows, face, end][..., None])[..., 0] * self.side
         return self.centres + (self.frames @ local[..., None])[..., 0]
-
-
-def project(xyz: Tensor, K: Tensor) -> Tensor:
-    """(N, 3) camera-frame points, (N, 3, 3) K -> (N, 2) pixels."""
-    z = xyz[:, 2].clamp(min=1e-3)
-    return torch.stack(
-        [K[:, 0, 0] * xyz[:, 0] / z + K[:, 0, 2], K[:, 1, 1] * xyz[:, 1] / z + K[:, 1, 2]], -1
-    )
 
 
 class TableGeometry(nn.Module):
