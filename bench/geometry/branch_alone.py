@@ -77,6 +77,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--geometry", default="table", choices=sorted(GEOMETRY_BRANCHES))
     p.add_argument("--table-width", type=int, default=32, help="the table-frame CNNs' width")
+    p.add_argument(
+        "--table-cells", type=int, default=48, help="cells a side of the second look's crops"
+    )
     a = p.parse_args()
     if a.minutes is None:
         a.minutes = float("inf") if a.steps else 10.0
@@ -87,6 +90,7 @@ def main() -> None:
         "small",
         geometry=a.geometry,
         table_width=a.table_width,
+        table_cells=a.table_cells,
         pair_shape=a.geometry == "table",
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)

@@ -1,7 +1,8 @@
 """Where a training step of the table-frame model goes: forward, backward + AdamW, and of the
 forward the top-down maps (`model/table.py`'s `top_down`, which has no weights).
 
-    .venv/bin/python bench/geometry/step_split.py --shards /work/runs/v3/train [--table-width 16]
+    .venv/bin/python bench/geometry/step_split.py --shards /work/runs/v3/train \
+        [--table-width 16] [--table-cells 96]
 
 Batches of real shards (the maps' cost depends on the images), one thread, the first step
 left out as warm-up. Run it twice at two commits, or with two widths, on the same machine.
@@ -26,10 +27,11 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=5)
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--table-width", type=int, default=32)
+    p.add_argument("--table-cells", type=int, default=48)
     a = p.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    cfg = model_config("tc-grcnn-sr", "small", table_width=a.table_width)
+    cfg = model_config("tc-grcnn-sr", "small", table_width=a.table_width, table_cells=a.table_cells)
     model = TCGRCNN(cfg).train()
     opt = torch.optim.AdamW(model.parameters(), 1e-3)
     data = ShardDataset(a.shards, cfg.input_size, cfg.depth_scale, seed=0)
@@ -64,6 +66,7 @@ def main() -> None:
         json.dumps(
             {
                 "table_width": a.table_width,
+                "table_cells": a.table_cells,
                 "batch": a.batch,
                 "steps": n,
                 "step_s": round((forward + backward) / n, 3),

@@ -5,6 +5,7 @@ the whole chain, and the branch learns a few samples' parts."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -12,7 +13,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from tcgen import GeneratorConfig
 from tcgen.generate import generate_sample
-from tcmodel.config import model_config
+from tcmodel.config import ConfigError, model_config
 from tcmodel.data import collate, encode
 from tcmodel.model import table
 from tcmodel.model.losses import Criterion, pad_cat
@@ -320,3 +321,32 @@ def test_the_branch_width_is_the_configs():
         for net in (branch.part_net, branch.tool_net, branch.part_axis, branch.tool_axis):
             assert net.features[0].out_channels == width
             assert net.mlp[-1].in_features == 256
+
+
+def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
+    """`table_cells` = 96 makes the second look's maps (face and end) 96 cells a side while the
+    first look (the heading) stays at 48, and the answers keep their shapes."""
+    from tcmodel.model import table_geometry
+
+    cfg, b = batch
+    sizes: list[int] = []
+    real = table_geometry.top_down
+
+    def recorded(*args):
+        sizes.append(args[-1])
+        return real(*args)
+
+    monkeypatch.setattr(table_geometry, "top_down", recorded)
+    fine = TableGeometry(dataclasses.replace(cfg, table_cells=96)).eval()
+    boxes = [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets]
+    out = fine(b.tool, b.parts, *boxes, b.views)
+    assert sizes == [48, 96, 48, 96]  # parts' two looks, then the tool's
+    n = sum(len(p) for p in boxes[1])
+    assert out.part_rotations.shape == (n, 3, 3) and out.part_uv.shape == (n, 2)
+    assert out.part_poses.embedding.shape == (n, 256)
+
+
+@pytest.mark.parametrize("cells", [24, 72, 144])
+def test_the_second_looks_cells_are_48_times_a_power_of_two(cells):
+    with pytest.raises(ConfigError, match="table_cells"):
+        model_config("tc-grcnn-sr", "tiny", table_cells=cells)

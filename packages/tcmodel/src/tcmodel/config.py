@@ -104,6 +104,9 @@ class ModelConfig:
     table_part: float = 0.32  # metres: sides of the table-frame branch's top-down crops
     table_tool: float = 0.5
     table_width: int = 32  # channels of the table-frame branch's first convolutions
+    # cells a side of the second look's crops, the one that tells the face and the end: 48 is
+    # 6.7 mm a cell for a part, 96 is 3.3 mm, nearer the input's 2-3 mm pixels (48 x 2^k)
+    table_cells: int = 48
     # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
     pair_shape: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
@@ -123,6 +126,11 @@ class ModelConfig:
             raise ConfigError(
                 f"pair_shape reads the table-frame branch: it needs geometry 'table', not "
                 f"{self.geometry!r} (set pair_shape false)"
+            )
+        multiple = self.table_cells // 48
+        if self.table_cells % 48 or multiple < 1 or multiple & (multiple - 1):
+            raise ConfigError(
+                f"table_cells must be 48 times a power of two, not {self.table_cells}"
             )
         if self.sr_units not in ("metres", "pixels"):
             raise ConfigError(f"unknown sr_units {self.sr_units!r}; one of metres, pixels")

@@ -110,20 +110,36 @@ def level(x: Tensor) -> Tensor:
 
 
 class CropNet(nn.Module):
-    """(N, channels, 48, 48) crop -> (N, out) through strided convolutions to 6x6 and a flatten:
-    where in the crop a feature lies stays in the vector."""
+    """(N, channels, cells, cells) crop -> (N, out) through strided convolutions to 6x6 and a
+    flatten: where in the crop a feature lies stays in the vector. `cells` is 48 times a power
+    of two; each doubling adds a stride-2 convolution in front, so a finer crop costs a little
+    more and ends in the same 6x6 layout."""
 
     def __init__(
-        self, out: int, norm: str, width: int = 32, hidden: int = 256, channels: int = 1
+        self,
+        out: int,
+        norm: str,
+        width: int = 32,
+        hidden: int = 256,
+        channels: int = 1,
+        cells: int = CROP,
     ) -> None:
         super().__init__()
         n = norm_layer(norm)
+        doublings = math.log2(cells / CROP)
+        if doublings < 0 or doublings != int(doublings):
+            raise ValueError(f"cells must be {CROP} times a power of two, not {cells}")
 
         def block(cin: int, cout: int, stride: int) -> list[nn.Module]:
             return [nn.Conv2d(cin, cout, 3, stride, 1, bias=False), n(cout), nn.ReLU(inplace=True)]
 
+        stem = block(channels, width, 1)
+        if doublings:  # a narrow full-resolution layer, then down to 48 cells
+            stem = block(channels, width // 2, 1) + block(width // 2, width, 2)
+            for _ in range(int(doublings) - 1):
+                stem += block(width, width, 2)
         self.features = nn.Sequential(
-            *block(channels, width, 1),
+            *stem,
             *block(width, width, 2),  # 24
             *block(width, 2 * width, 2),  # 12
             *block(2 * width, 2 * width, 2),  # 6

@@ -91,9 +91,11 @@ class TableGeometry(nn.Module):
         self.part_side, self.tool_side = cfg.table_part, cfg.table_tool
         pose = sum(WIDTHS.values())
         channels = 1 + len(HEIGHT_LEVELS)
-        width = cfg.table_width
-        self.part_net = CropNet(pose + ATTACH, cfg.norm, width=width, channels=channels)
-        self.tool_net = CropNet(pose, cfg.norm, width=width, channels=channels)
+        width, self.cells = cfg.table_width, cfg.table_cells
+        self.part_net = CropNet(
+            pose + ATTACH, cfg.norm, width=width, channels=channels, cells=self.cells
+        )
+        self.tool_net = CropNet(pose, cfg.norm, width=width, channels=channels, cells=self.cells)
         self.part_axis = CropNet(2, cfg.norm, width=width, channels=channels)
         self.tool_axis = CropNet(2, cfg.norm, width=width, channels=channels)
         self.register_buffer(
@@ -132,7 +134,7 @@ class TableGeometry(nn.Module):
         turned = angles + axis_angle(axis.detach())
         if self.training:  # the first look is a few degrees off: the second learns to correct it
             turned = turned + torch.randn_like(turned) * AXIS_NOISE
-        maps = top_down(xyz, heights, tables, K, owner, centres, turned, side, CROP)
+        maps = top_down(xyz, heights, tables, K, owner, centres, turned, side, self.cells)
         out, embedding = self.look(maps, nets[1])
         n = len(out)
         widths = list(WIDTHS.values()) + ([ATTACH] if attach else [])
