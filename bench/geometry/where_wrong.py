@@ -47,14 +47,16 @@ def thickness(batch, depth_scale: float) -> torch.Tensor:
     return maps[:, 0, 12:36, 12:36].flatten(1).quantile(0.98, dim=1)
 
 
-def branch_weights(path: str) -> dict[str, torch.Tensor]:
+def branch_weights(path: str) -> tuple[dict[str, torch.Tensor], dict]:
     """A branch's state dict from `branch_alone.py --out`, or the `geometry.` weights of a
-    whole model's training checkpoint (`RUN/last.pt`)."""
+    whole model's training checkpoint (`RUN/last.pt`); and the model config fields the
+    checkpoint records (none for a branch alone)."""
     saved = torch.load(path, map_location="cpu", weights_only=True)
     if "model" not in saved:
-        return saved
+        return saved, {}
     prefix = "geometry."
-    return {k[len(prefix) :]: v for k, v in saved["model"].items() if k.startswith(prefix)}
+    weights = {k[len(prefix) :]: v for k, v in saved["model"].items() if k.startswith(prefix)}
+    return weights, saved.get("model_config", {})
 
 
 def main() -> None:
@@ -66,11 +68,19 @@ def main() -> None:
     )
     p.add_argument("--shards", required=True)
     p.add_argument("--samples", type=int, default=160)
+    p.add_argument(
+        "--table-cells",
+        type=int,
+        default=None,
+        help="the second look's cells of a branch alone (a whole model's checkpoint says)",
+    )
     a = p.parse_args()
     torch.set_num_threads(1)
-    cfg = model_config("tc-grcnn-sr", "small", geometry="table")
+    weights, saved = branch_weights(a.branch)
+    cells = a.table_cells or saved.get("table_cells", 48)
+    cfg = model_config("tc-grcnn-sr", "small", geometry="table", table_cells=cells)
     branch = TableGeometry(cfg)
-    branch.load_state_dict(branch_weights(a.branch))
+    branch.load_state_dict(weights)
     branch.eval()
     data = ShardDataset(a.shards, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
     loader = torch.utils.data.DataLoader(data, batch_size=8, collate_fn=collate)
@@ -94,6 +104,8 @@ def main() -> None:
                 (r[:, None].transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1
             ) / 2
             deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~valid, 999.0)
+            uv = pad_cat([x["obj_uv"] for x in t], 1, 0.0)  # at the rotation's nearest label
+            px = (out.part_uv[:, None] - uv).norm(dim=-1).gather(1, deg.argmin(-1, keepdim=True))
             same_face = valid & (label_face == face[:, None])
             d = label_yaw - yaw[:, None]
             yaw_err = (
@@ -109,11 +121,13 @@ def main() -> None:
                         float(yaw_err[k]),
                         int(valid[k].sum()),
                         float(height[k]),
+                        float(px[k, 0]),
                     )
                 )
     x = np.array(rows)
-    rot, face_right, yaw_err, equivalents, height = x.T
+    rot, face_right, yaw_err, equivalents, height, px = x.T
     face_right = face_right.astype(bool)
+    near = rot <= 30
     report = {
         "parts": len(x),
         "rot_deg_median": float(np.median(rot)),
@@ -123,6 +137,11 @@ def main() -> None:
         "given_face_within_30": float((rot[face_right] <= 30).mean()),
         "no_symmetry_within_30": float((rot[equivalents == 1] <= 30).mean()),
         "symmetry_within_30": float((rot[equivalents > 1] <= 30).mean()),
+        # the attach point at the label nearest in rotation, px at the model's input size:
+        # with the rotation within 30 degrees it is the regression's error, not the class's
+        "attach_px_median": float(np.median(px)),
+        "attach_px_median_rot_within_30": float(np.median(px[near])),
+        "attach_px_median_rot_over_30": float(np.median(px[~near])),
         "face_right_by_thickness_m": {
             f"{lo}-{hi}": float(face_right[(height >= lo) & (height < hi)].mean())
             for lo, hi in itertools.pairwise(THICKNESS)
