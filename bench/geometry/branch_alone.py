@@ -80,6 +80,9 @@ def main() -> None:
     p.add_argument(
         "--table-cells", type=int, default=48, help="cells a side of the second look's crops"
     )
+    p.add_argument(
+        "--table-attach", default="mlp", choices=["mlp", "heatmap"], help="the attach point's head"
+    )
     a = p.parse_args()
     if a.minutes is None:
         a.minutes = float("inf") if a.steps else 10.0
@@ -91,6 +94,7 @@ def main() -> None:
         geometry=a.geometry,
         table_width=a.table_width,
         table_cells=a.table_cells,
+        table_attach=a.table_attach,
         pair_shape=a.geometry == "table",
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)

@@ -74,11 +74,15 @@ def main() -> None:
         default=None,
         help="the second look's cells of a branch alone (a whole model's checkpoint says)",
     )
+    p.add_argument("--table-attach", choices=["mlp", "heatmap"], help="as --table-cells")
     a = p.parse_args()
     torch.set_num_threads(1)
     weights, saved = branch_weights(a.branch)
     cells = a.table_cells or saved.get("table_cells", 48)
-    cfg = model_config("tc-grcnn-sr", "small", geometry="table", table_cells=cells)
+    attach = a.table_attach or saved.get("table_attach", "mlp")
+    cfg = model_config(
+        "tc-grcnn-sr", "small", geometry="table", table_cells=cells, table_attach=attach
+    )
     branch = TableGeometry(cfg)
     branch.load_state_dict(weights)
     branch.eval()

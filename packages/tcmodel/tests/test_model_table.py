@@ -200,12 +200,14 @@ def test_top_down_reads_the_same_maps_from_the_windows_as_from_every_pixel(tilt,
     assert (windowed > 0.005).any()
 
 
-def test_answers_equal_to_the_labels_give_the_labels_back(batch):
+@pytest.mark.parametrize("attach", ["mlp", "heatmap"])
+def test_answers_equal_to_the_labels_give_the_labels_back(batch, attach):
     """Filling the branch's answers from the labels' own face, heading, end, tilt and attach
-    point (in each crop's turned frame) returns each part's camera-frame rotation and attach
+    point (in each crop's turned frame, heading-aligned for the regressed point and in the
+    crop's own frame for the heatmaps') returns each part's camera-frame rotation and attach
     pixel: the table fit, the frames, the turns and the projection agree with the labels."""
     cfg, b = batch
-    branch = TableGeometry(cfg).train()  # turned crops
+    branch = TableGeometry(dataclasses.replace(cfg, table_attach=attach)).train()
     out = branch(
         b.tool,
         b.parts,
@@ -228,7 +230,10 @@ def test_answers_equal_to_the_labels_give_the_labels_back(batch):
     p.tilt = torch.zeros(n, 6, 2)
     p.tilt[rows, face] = tilt
     offset = (obj("obj_xyz", 0.0) - p.centres)[..., None]
-    local = (rot_z(yaw).transpose(-1, -2) @ p.frames.transpose(-1, -2) @ offset)[..., 0]
+    local = p.frames.transpose(-1, -2) @ offset
+    if not p.attach_in_crop:
+        local = rot_z(yaw).transpose(-1, -2) @ local
+    local = local[..., 0]
     p.attach = torch.zeros(n, 6, 2, 3)
     p.attach[rows, face, end] = local / p.side
     r, f, e, y = p.answer()
@@ -267,12 +272,13 @@ def test_a_symmetric_twin_costs_what_the_label_costs(batch):
     torch.testing.assert_close(cost[:, 0], cost[:, 1], atol=0.1, rtol=0)
 
 
-def test_the_branch_learns_the_parts_of_a_few_samples(batch):
+@pytest.mark.parametrize("attach", ["mlp", "heatmap"])
+def test_the_branch_learns_the_parts_of_a_few_samples(batch, attach):
     """Trained alone on four samples' ground-truth boxes (turned crops), the branch gets their
     parts' rotations to a small error (symmetry-forgiving) and attach points to a few pixels."""
     torch.manual_seed(0)
     cfg, b = batch
-    branch = TableGeometry(cfg)
+    branch = TableGeometry(dataclasses.replace(cfg, table_attach=attach))
     criterion = Criterion(**GEOMETRY_WEIGHTS)
     tool_boxes = [t["tool_box"] for t in b.targets]
     part_boxes = [t["part_boxes"] for t in b.targets]
@@ -350,3 +356,29 @@ def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
 def test_the_second_looks_cells_are_48_times_a_power_of_two(cells):
     with pytest.raises(ConfigError, match="table_cells"):
         model_config("tc-grcnn-sr", "tiny", table_cells=cells)
+
+
+def test_a_heatmap_cell_is_where_the_map_cell_under_it_is():
+    """A 24x24 feature cell sits over the 48-cell map's cell 2j (a 3x3 convolution of stride 2
+    and padding 1), and `AttachMaps` gives a heatmap peaked there that map cell's centre in
+    crop sides, as `top_down` lays its cells out: x along columns, y along rows."""
+    from tcmodel.model.attach_maps import AttachMaps
+
+    conv = torch.nn.Conv2d(1, 1, 3, 2, 1, bias=False)
+    with torch.no_grad():
+        conv.weight.zero_()
+        conv.weight[0, 0, 1, 1] = 1.0
+    delta = torch.zeros(1, 1, 48, 48)
+    delta[0, 0, 2 * 7, 2 * 19] = 1.0
+    assert torch.nonzero(conv(delta)[0, 0]).tolist() == [[7, 19]]
+    maps = AttachMaps(8, 16, 1, 48, "group")
+    with torch.no_grad():  # a heatmap of the cells' own x coordinate, made very sharp
+        maps.mix[-1].weight.zero_()
+        maps.mix[-1].bias.zero_()
+    centres = maps.centres(24, delta)
+    torch.testing.assert_close(centres[19], torch.tensor((2 * 19 + 0.5) / 48 - 0.5))
+    # the top_down cell of a point at offset x lies at floor(x * 48 + 24): its centre is there
+    x = float(centres[19])
+    assert math.floor(x * 48 + 24) == 2 * 19
+    flat = maps(torch.zeros(2, 8, 24, 24), torch.zeros(2, 16, 6, 6))
+    torch.testing.assert_close(flat, torch.full((2, 1, 2), float(centres.mean())))

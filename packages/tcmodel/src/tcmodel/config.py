@@ -107,6 +107,9 @@ class ModelConfig:
     # cells a side of the second look's crops, the one that tells the face and the end: 48 is
     # 6.7 mm a cell for a part, 96 is 3.3 mm, nearer the input's 2-3 mm pixels (48 x 2^k)
     table_cells: int = 48
+    # the part's attach point: "mlp", regressed from the second look's flattened 6x6 vector, or
+    # "heatmap", the expectation of a heatmap over its 24x24 cells (model/attach_maps.py)
+    table_attach: str = "mlp"
     # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
     pair_shape: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
@@ -132,6 +135,8 @@ class ModelConfig:
             raise ConfigError(
                 f"table_cells must be 48 times a power of two, not {self.table_cells}"
             )
+        if self.table_attach not in ("mlp", "heatmap"):
+            raise ConfigError(f"unknown table_attach {self.table_attach!r}; one of mlp, heatmap")
         if self.sr_units not in ("metres", "pixels"):
             raise ConfigError(f"unknown sr_units {self.sr_units!r}; one of metres, pixels")
         if self.features not in ("fpn", "single"):

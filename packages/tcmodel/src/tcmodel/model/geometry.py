@@ -138,6 +138,8 @@ class CropNet(nn.Module):
             stem = block(channels, width // 2, 1) + block(width // 2, width, 2)
             for _ in range(int(doublings) - 1):
                 stem += block(width, width, 2)
+        self.width, self.cells = width, cells
+        self.fine_level = len(stem) + 2  # the 24x24 features' ReLU
         self.features = nn.Sequential(
             *stem,
             *block(width, width, 2),  # 24
@@ -155,11 +157,19 @@ class CropNet(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         return self.mlp(self.features(x))
 
-    def embed(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """(output, the hidden vector before the last layer): what the crop looks like, for
-        another head to read."""
-        hidden = self.mlp[:-1](self.features(x))
-        return self.mlp[-1](hidden), hidden
+    def embed(self, x: Tensor) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor]]:
+        """(output, the hidden vector before the last layer, the (24x24, 6x6) feature maps):
+        what the crop looks like and where, for other heads to read."""
+        fine = coarse = x
+        last = len(self.features) - 2  # the 6x6 features' ReLU
+        for i, layer in enumerate(self.features):
+            x = layer(x)
+            if i == self.fine_level:
+                fine = x
+            elif i == last:
+                coarse = x
+        hidden = self.mlp[:-1](x)
+        return self.mlp[-1](hidden), hidden, (fine, coarse)
 
 
 HYPOTHESES = 4  # per object: a part's heading, end and roll are ambiguous at a glance

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..config import ModelConfig
+from .attach_maps import AttachMaps
 from .geometry import CROP, CropNet, ObjectGeometry
 from .poses import CLASSES, ENDS, axis_angle, compose, decompose, end_of, yaw_of
 from .rotations import rot_z
@@ -52,6 +53,7 @@ class Poses:
     axis: Tensor | None = None  # (N, 2) the first look's (cos 2a, sin 2a) of the heading
     axis_frames: Tensor | None = None  # (N, 3, 3) camera_from_crop of that first look
     embedding: Tensor | None = None  # (N, D) the second look's hidden vector: the object's shape
+    attach_in_crop: bool = False  # attach in the second look's crop frame, not heading-aligned
 
     def subset(self, keep: Tensor) -> Poses:
         """The objects where `keep` (N,) is True."""
@@ -77,7 +79,10 @@ class Poses:
         """(N, 3) camera-frame attach points of the given classes and headings."""
         assert self.attach is not None
         rows = torch.arange(len(face), device=face.device)
-        local = (rot_z(yaw) @ self.attach[rows, face, end][..., None])[..., 0] * self.side
+        local = self.attach[rows, face, end]
+        if not self.attach_in_crop:
+            local = (rot_z(yaw) @ local[..., None])[..., 0]
+        local = local * self.side
         return self.centres + (self.frames @ local[..., None])[..., 0]
 
 
@@ -92,8 +97,14 @@ class TableGeometry(nn.Module):
         pose = sum(WIDTHS.values())
         channels = 1 + len(HEIGHT_LEVELS)
         width, self.cells = cfg.table_width, cfg.table_cells
+        # with heatmaps, the part's second look regresses only each class's attach height
+        self.part_points = None
+        attach = ATTACH
+        if cfg.table_attach == "heatmap":
+            attach = CLASSES * ENDS
+            self.part_points = AttachMaps(width, 2 * width, attach, self.cells, cfg.norm)
         self.part_net = CropNet(
-            pose + ATTACH, cfg.norm, width=width, channels=channels, cells=self.cells
+            pose + attach, cfg.norm, width=width, channels=channels, cells=self.cells
         )
         self.tool_net = CropNet(pose, cfg.norm, width=width, channels=channels, cells=self.cells)
         self.part_axis = CropNet(2, cfg.norm, width=width, channels=channels)
@@ -106,8 +117,9 @@ class TableGeometry(nn.Module):
                 net.mlp[-1].weight.mul_(0.01)
                 net.mlp[-1].bias.zero_()
 
-    def look(self, maps: Tensor, net: CropNet) -> tuple[Tensor, Tensor]:
-        """(answers, hidden vector) of `net` on height maps and their "higher than" masks."""
+    def look(self, maps: Tensor, net: CropNet) -> tuple[Tensor, Tensor, tuple[Tensor, Tensor]]:
+        """(answers, hidden vector, feature maps) of `net` on height maps and their "higher
+        than" masks."""
         return net.embed(torch.cat([maps, (maps > self.levels.view(1, -1, 1, 1)).to(maps)], 1))
 
     def read(
@@ -118,6 +130,7 @@ class TableGeometry(nn.Module):
         boxes: list[Tensor],
         side: float,
         attach: bool,
+        points: AttachMaps | None = None,
     ) -> Poses:
         xyz, tables = view.xyz, view.tables
         heights = tables.heights(xyz) / self.depth_scale
@@ -128,22 +141,27 @@ class TableGeometry(nn.Module):
             angles = torch.rand_like(angles) * (2 * math.pi)
         # a first look finds the heading modulo a half turn; the second reads a crop turned onto
         # it, so that face and end are told apart on a part lying along the crop's x axis
-        axis, _ = self.look(
+        axis, *_ = self.look(
             top_down(xyz, heights, tables, K, owner, centres, angles, side, CROP), nets[0]
         )
         turned = angles + axis_angle(axis.detach())
         if self.training:  # the first look is a few degrees off: the second learns to correct it
             turned = turned + torch.randn_like(turned) * AXIS_NOISE
         maps = top_down(xyz, heights, tables, K, owner, centres, turned, side, self.cells)
-        out, embedding = self.look(maps, nets[1])
+        out, embedding, levels = self.look(maps, nets[1])
         n = len(out)
-        widths = list(WIDTHS.values()) + ([ATTACH] if attach else [])
-        logits, doubled, tilt, *rest = out.split(widths, -1)
+        pose = sum(WIDTHS.values())
+        logits, doubled, tilt = out[:, :pose].split(list(WIDTHS.values()), -1)
+        where = None
+        if attach:
+            where = out[:, pose:].reshape(n, CLASSES, ENDS, -1)
+            if points is not None:  # (x, y) from the heatmaps, the height regressed
+                where = torch.cat([points(*levels).view(n, CLASSES, ENDS, 2), where], -1)
         return Poses(
             logits.view(n, CLASSES, ENDS),
             doubled.view(n, CLASSES, 2),
             tilt.view(n, CLASSES, 2),
-            rest[0].view(n, CLASSES, ENDS, 3) if attach else None,
+            where,
             tables.frames[owner] @ rot_z(turned),
             centres,
             K[owner],
@@ -151,6 +169,7 @@ class TableGeometry(nn.Module):
             axis,
             tables.frames[owner] @ rot_z(angles),
             embedding,
+            attach_in_crop=points is not None,
         )
 
     def forward(
@@ -176,6 +195,7 @@ class TableGeometry(nn.Module):
             part_boxes,
             self.part_side,
             True,
+            self.part_points,
         )
         tool = self.read(
             (self.tool_axis, self.tool_net),
@@ -253,9 +273,10 @@ def table_losses(
     rot_cost, face, end, yaw = pose_costs(sub, obj_q_matrices[has])
     assert sub.attach is not None
     offset = (obj_xyz[has] - sub.centres[:, None])[..., None]  # (n, E, 3, 1) camera frame
-    # in the crop frame turned by the label's heading: the same for a part at any heading
-    aligned = rot_z(yaw).transpose(-1, -2) @ sub.frames.transpose(-1, -2)[:, None] @ offset
-    local = aligned[..., 0] / sub.side
+    local = sub.frames.transpose(-1, -2)[:, None] @ offset
+    if not sub.attach_in_crop:  # in the crop frame turned by the label's heading
+        local = rot_z(yaw).transpose(-1, -2) @ local
+    local = local[..., 0] / sub.side
     rows = torch.arange(len(face), device=face.device)[:, None]
     attach_cost = (sub.attach[rows, face, end] - local).abs().mean(-1)
     with torch.no_grad():
