@@ -170,3 +170,43 @@ def test_build_picture_shows_a_good_build_on_its_reference_and_a_turned_one_off_
     bad = draw_build(*shapes, bad_out.iou, bad_out.reason)
     assert good.shape == bad.shape == (PANEL + CAPTION, 2 * PANEL + 4, 3)
     assert _silhouette_iou(good) > 0.6 > _silhouette_iou(bad) + 0.2
+
+
+def test_the_built_line_counts_constructions_and_draws_one_before_a_carried_build():
+    """A build whose picked pair has no labelled fitness (a large right part carrying a wrong
+    one past the IoU threshold) counts as built, not as filling the roles, and the picture
+    shown is of a real construction even where the carried one scored the higher IoU."""
+    from tcrobot.trials import built_line, summarise
+
+    rows = [
+        {
+            "source": "run/last.pt",
+            "parts": 3,
+            "success": True,
+            "iou": 0.77,
+            "fitness": 0.0,
+            "target_fitness": 0.9,
+            "picture": "carried.png",
+        },
+        {
+            "source": "run/last.pt",
+            "parts": 4,
+            "success": True,
+            "iou": 0.74,
+            "fitness": 0.8,
+            "target_fitness": 0.9,
+            "picture": "built.png",
+        },
+        {
+            "source": "run/last.pt",
+            "parts": 5,
+            "success": False,
+            "iou": 0.2,
+            "fitness": 0.8,
+            "target_fitness": 0.9,
+            "picture": "failed.png",
+        },
+    ]
+    line = built_line(summarise(rows, "run/last.pt"))
+    assert "built 2 of 3 samples (66.7%; 1 with a pair that fills the two roles)" in line
+    assert line.endswith("(IoU 0.74) beside its reference: built.png")

@@ -282,16 +282,24 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def fills_roles(row: dict[str, Any]) -> bool:
+    """A build of a pair the labels give a fitness > 0: a construction, not a large right part
+    carrying a wrong small one past the IoU threshold."""
+    return bool(row.get("success")) and row.get("fitness", 0.0) > 0
+
+
 def built_line(summary: dict[str, Any]) -> str:
-    """One source's count in words, and its best build's picture where one was drawn."""
+    """One source's count in words, how many of those builds fill the tool's two roles, and
+    the picture of its best build (of those that fill the roles first) where one was drawn."""
     total = summary["total"]
+    roles = sum(fills_roles(r) for r in summary["samples"])
     line = (
         f"{source_label(summary['source'])}: built {total['successes']} of {total['trials']}"
-        f" samples ({100 * total['rate']:.1f}%)"
+        f" samples ({100 * total['rate']:.1f}%; {roles} with a pair that fills the two roles)"
     )
     drawn = [r for r in summary["samples"] if "picture" in r]
     if drawn:
-        best = max(drawn, key=lambda r: r["iou"])
+        best = max(drawn, key=lambda r: (fills_roles(r), r["iou"]))
         line += f"; its best build (IoU {best['iou']:.2f}) beside its reference: {best['picture']}"
     return line
 
