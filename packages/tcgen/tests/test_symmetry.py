@@ -152,3 +152,23 @@ def test_turns_that_close_into_no_group_stop_at_the_largest_one():
         _EveryTurnHolds(), [quarter, Rotation.from_rotvec([np.pi / 2, 0, 0]).as_matrix()]
     )
     assert len(cube) == 23  # the octahedral group but the identity
+
+
+def test_a_part_round_about_one_axis_keeps_all_48_of_its_turns():
+    """A 3- and a 4-fold turn about one axis and flips across it 22.5 degrees apart (what
+    `_finite_group` tries for a part round about z) close into D24, 24 turns of 15 degrees and 24
+    half turns: every one is listed (a cap at the octahedral group's 24 cut such parts' labels
+    short, 2 of the reference runs' 2,000 training samples)."""
+    about_z = [Rotation.from_rotvec([0, 0, a]).as_matrix() for a in (np.pi / 2, 2 * np.pi / 3)]
+    flips = [
+        Rotation.from_rotvec(np.pi * np.array([np.cos(p), np.sin(p), 0.0])).as_matrix()
+        for p in (0.0, np.pi / 8)
+    ]
+    group = _closure(_EveryTurnHolds(), about_z + flips)
+    assert len(group) == 47  # D24 but the identity
+    angles = sorted(
+        round(np.degrees(Rotation.from_matrix(R).magnitude()))
+        for R in group
+        if abs(R[2, 2] - 1) < 1e-9
+    )
+    assert angles == sorted([15 * k for k in range(1, 13)] + [15 * k for k in range(1, 12)])

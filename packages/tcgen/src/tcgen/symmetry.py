@@ -44,9 +44,12 @@ DEFAULT_MIN_IOU = 0.95
 # of procedural tools exact, so a round one needs no boolean
 REVOLUTION_DEGREES = (45.0, 30.0, 105.0)
 FOLDS = (2, 3, 4)
-# the largest finite group of 2-, 3- and 4-fold turns (the octahedral): past it, turns that hold
-# only to a low threshold generate no finite group, and closing them would never end
-MAX_GROUP = 24
+# a bound on the closure, so that it ends: turns that hold only to a low threshold
+# (`--symmetry-iou 0.85`) can generate no finite group, and closing them would never end. It must
+# not cut what ends by itself at the default threshold: a part round about one axis (but not
+# round enough for the revolution test) makes D24, 47 turns, and a near-round ladle part's turns
+# of 6 to 90 degrees and flips made 49 (the most on the reference runs' 2,500 samples)
+MAX_GROUP = 64
 SAME_TURN_DEGREES = 1.0
 SAMPLE_POINTS = 512
 POINTS_REJECT_MARGIN = 0.075  # ten standard errors of the sampled share at a kept share 0.974
