@@ -2,7 +2,7 @@
 # The reference runs of docs/results.md, stage by stage: the data, all four variants trained on
 # the same data for the same steps, their Table I and Table II, the checkpoint we ship.
 #
-#   bench/reference/recipe.sh data            # train 2,000 / val 100 / test 500 samples
+#   bench/reference/recipe.sh data            # train 2,000 (TRAIN_N=...) / val 100 / test 500
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
 #   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) again with seeds 1 and 2
@@ -18,6 +18,8 @@ cd "$(dirname "$0")/../.."
 BIN=${BIN:-.venv/bin}
 REF=${REF:-runs/reference}
 STEPS=${STEPS:-2000}
+# the published runs' 2,000 training samples; with more, the first 2,000 are the same bytes
+TRAIN_N=${TRAIN_N:-2000}
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
 SEEDS=${SEEDS:-"1 2"}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
@@ -31,7 +33,7 @@ stage=${1:?usage: recipe.sh data|train|seeds|eval|sim|ship [--resume]}
 shift
 case "$stage" in
 data)
-    "$BIN/tcgen" shard --n 2000 --seed 10000 --out "$REF/data/train" "${GEN[@]}"
+    "$BIN/tcgen" shard --n "$TRAIN_N" --seed 10000 --out "$REF/data/train" "${GEN[@]}"
     "$BIN/tcgen" shard --n 100 --seed 20000 --out "$REF/data/val" "${GEN[@]}"
     "$BIN/tcgen" shard --n 500 --seed 30000 --out "$REF/data/test" "${GEN[@]}"
     ;;
