@@ -18,7 +18,7 @@ from pathlib import Path
 from tcmodel.config import PAPER_NAMES
 from tcmodel.evaluate import number as num
 from tcmodel.evaluate import percent as pct
-from tcrobot.trials import success_cells
+from tcrobot.trials import fills_roles, success_cells
 
 # The paper's Table I: ATS, ATS-T(0.5), ATS-T(0.7), ATS-T(0.9) in %, APE (px), RQE, fps
 PAPER_TABLE1 = {
@@ -111,8 +111,8 @@ def roles_filled(run: dict) -> str:
     """Builds whose two picked parts are a pair the labels give a fitness > 0 (they fill the two
     roles of a construction), of all builds: the simulator passes any tool at IoU >= 0.5, and a
     large right part with a wrong small one can reach that."""
-    built = [s for s in run["samples"] if s.get("success")]
-    return f"{sum(1 for s in built if s['fitness'] > 0)} of {len(built)}"
+    built = sum(bool(s.get("success")) for s in run["samples"])
+    return f"{sum(fills_roles(s) for s in run['samples'])} of {built}"
 
 
 def table2(runs: list[dict]) -> str:

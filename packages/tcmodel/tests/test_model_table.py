@@ -371,7 +371,7 @@ def test_a_heatmap_cell_is_where_the_map_cell_under_it_is():
     delta[0, 0, 2 * 7, 2 * 19] = 1.0
     assert torch.nonzero(conv(delta)[0, 0]).tolist() == [[7, 19]]
     maps = AttachMaps(8, 16, 1, 48, "group")
-    with torch.no_grad():  # a heatmap of the cells' own x coordinate, made very sharp
+    with torch.no_grad():  # a flat heatmap: its expectation is the mean of the cell centres
         maps.mix[-1].weight.zero_()
         maps.mix[-1].bias.zero_()
     centres = maps.centres(24, delta)

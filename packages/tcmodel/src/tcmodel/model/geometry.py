@@ -138,7 +138,6 @@ class CropNet(nn.Module):
             stem = block(channels, width // 2, 1) + block(width // 2, width, 2)
             for _ in range(int(doublings) - 1):
                 stem += block(width, width, 2)
-        self.width, self.cells = width, cells
         self.fine_level = len(stem) + 2  # the 24x24 features' ReLU
         self.features = nn.Sequential(
             *stem,
