@@ -5,6 +5,9 @@ quick stage before training the whole model.
     .venv/bin/python bench/geometry/branch_alone.py --train /work/runs/geo/train \
         --test /work/runs/geo/test --steps 800 [--minutes M] [--geometry table|crop]
 
+With `--init CKPT --table-refine SIDE --only-refine` it trains only an attach close-up on top of
+a trained model's frozen branch, for graft.py to put back (`--table-refine SIDE`).
+
 A run stops at --steps, or after --minutes if that is given and comes first; with neither it
 runs ten minutes.
 """
@@ -18,6 +21,7 @@ import time
 
 import numpy as np
 import torch
+from tcmodel.checkpoint import read_checkpoint
 from tcmodel.config import model_config
 from tcmodel.data import ShardDataset, collate
 from tcmodel.model.losses import Criterion, pad_cat
@@ -64,6 +68,16 @@ def errors(out, x):
     return deg[rows, best], px, centre, heading
 
 
+def start_from(branch: torch.nn.Module, path: str) -> None:
+    """The geometry branch of a whole-model checkpoint, all but a close-up it did not have."""
+    weights = read_checkpoint(path)["model"]
+    prefix = "geometry."
+    own = {k[len(prefix) :]: v.float() for k, v in weights.items() if k.startswith(prefix)}
+    missing, unexpected = branch.load_state_dict(own, strict=False)
+    if unexpected or any(not k.startswith("part_refine.") for k in missing):
+        raise SystemExit(f"{path}: not this branch (missing {missing}, unexpected {unexpected})")
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--train", required=True)
@@ -83,7 +97,20 @@ def main() -> None:
     p.add_argument(
         "--table-attach", default="mlp", choices=["mlp", "heatmap"], help="the attach point's head"
     )
+    p.add_argument(
+        "--table-refine", type=float, default=0.0, help="metres a side of the attach close-up"
+    )
+    p.add_argument(
+        "--init", default=None, help="start from this whole-model checkpoint's geometry branch"
+    )
+    p.add_argument(
+        "--only-refine",
+        action="store_true",
+        help="train the close-up alone, the two looks it reads frozen (with --init)",
+    )
     a = p.parse_args()
+    if a.only_refine and not (a.init and a.table_refine):
+        p.error("--only-refine needs --init and --table-refine")
     if a.minutes is None:
         a.minutes = float("inf") if a.steps else 10.0
     torch.manual_seed(a.seed)
@@ -95,9 +122,17 @@ def main() -> None:
         table_width=a.table_width,
         table_cells=a.table_cells,
         table_attach=a.table_attach,
+        table_refine=a.table_refine,
         pair_shape=a.geometry == "table",
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)
+    if a.init:
+        start_from(branch, a.init)
+    trained = branch.parameters()
+    if a.only_refine:
+        branch.requires_grad_(False)
+        branch.part_refine.requires_grad_(True)
+        trained = branch.part_refine.parameters()
     criterion = Criterion(**GEOMETRY_WEIGHTS)
 
     def forward(batch, tool_boxes, part_boxes):
@@ -105,7 +140,7 @@ def main() -> None:
             return branch(batch.tool, batch.parts, tool_boxes, part_boxes, batch.views)
         return branch(batch.tool, batch.parts, tool_boxes, part_boxes)
 
-    opt = torch.optim.AdamW(branch.parameters(), lr=a.lr)
+    opt = torch.optim.AdamW(trained, lr=a.lr)
     data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
     stream = iter(torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate))
     start, step = time.monotonic(), 0

@@ -22,10 +22,15 @@ def main() -> None:
     p.add_argument("--base", required=True, help="a tcmodel checkpoint (its heads are dropped)")
     p.add_argument("--branch", required=True, help="a geometry branch's state dict")
     p.add_argument("--geometry", default="table", choices=["table", "crop"])
+    p.add_argument(
+        "--table-refine", type=float, default=None, help="the branch's close-up side, if it has one"
+    )
     p.add_argument("--out", required=True)
     a = p.parse_args()
     base = read_checkpoint(a.base)
     config = {**base["model_config"], "geometry": a.geometry}
+    if a.table_refine is not None:
+        config["table_refine"] = a.table_refine
     ModelConfig.from_dict(config)  # refuse a config the model cannot be built with
     weights = {
         k: v.float()

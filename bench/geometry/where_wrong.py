@@ -20,7 +20,7 @@ from tcmodel.data import ShardDataset, collate
 from tcmodel.model.losses import pad_cat
 from tcmodel.model.poses import decompose
 from tcmodel.model.rotations import quaternion_to_matrix
-from tcmodel.model.table import box_owners, box_rays, scene, top_down
+from tcmodel.model.table import box_owners, box_rays, project, scene, top_down
 from tcmodel.model.table_geometry import TableGeometry
 
 THICKNESS = [0.0, 0.008, 0.015, 0.03, 1.0]  # m: bins of a part's height above the table
@@ -75,13 +75,20 @@ def main() -> None:
         help="the second look's cells of a branch alone (a whole model's checkpoint says)",
     )
     p.add_argument("--table-attach", choices=["mlp", "heatmap"], help="as --table-cells")
+    p.add_argument("--table-refine", type=float, help="as --table-cells")
     a = p.parse_args()
     torch.set_num_threads(1)
     weights, saved = branch_weights(a.branch)
     cells = a.table_cells or saved.get("table_cells", 48)
     attach = a.table_attach or saved.get("table_attach", "mlp")
+    refine = a.table_refine if a.table_refine is not None else saved.get("table_refine", 0.0)
     cfg = model_config(
-        "tc-grcnn-sr", "small", geometry="table", table_cells=cells, table_attach=attach
+        "tc-grcnn-sr",
+        "small",
+        geometry="table",
+        table_cells=cells,
+        table_attach=attach,
+        table_refine=refine,
     )
     branch = TableGeometry(cfg)
     branch.load_state_dict(weights)
@@ -103,13 +110,17 @@ def main() -> None:
             valid = pad_cat([x["obj_valid"] for x in t], 1, False)
             labels = quaternion_to_matrix(pad_cat([x["obj_q"] for x in t], 1, 0.0))
             label_face, label_yaw, _ = decompose(poses.frames.transpose(-1, -2)[:, None] @ labels)
-            r, face, _, yaw = poses.answer()
+            r, face, end, yaw = poses.answer()
             cos = (
                 (r[:, None].transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1
             ) / 2
             deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~valid, 999.0)
             uv = pad_cat([x["obj_uv"] for x in t], 1, 0.0)  # at the rotation's nearest label
-            px = (out.part_uv[:, None] - uv).norm(dim=-1).gather(1, deg.argmin(-1, keepdim=True))
+            nearest = deg.argmin(-1, keepdim=True)
+            px = (out.part_uv[:, None] - uv).norm(dim=-1).gather(1, nearest)
+            # with a close-up, the second look's own point too
+            second = project(poses.points(face, end, yaw), poses.K)
+            second_px = (second[:, None] - uv).norm(dim=-1).gather(1, nearest)
             same_face = valid & (label_face == face[:, None])
             d = label_yaw - yaw[:, None]
             yaw_err = (
@@ -126,10 +137,11 @@ def main() -> None:
                         int(valid[k].sum()),
                         float(height[k]),
                         float(px[k, 0]),
+                        float(second_px[k, 0]),
                     )
                 )
     x = np.array(rows)
-    rot, face_right, yaw_err, equivalents, height, px = x.T
+    rot, face_right, yaw_err, equivalents, height, px, second_px = x.T
     face_right = face_right.astype(bool)
     near = rot <= 30
     report = {
@@ -146,6 +158,7 @@ def main() -> None:
         "attach_px_median": float(np.median(px)),
         "attach_px_median_rot_within_30": float(np.median(px[near])),
         "attach_px_median_rot_over_30": float(np.median(px[~near])),
+        "second_look_attach_px_median_rot_within_30": float(np.median(second_px[near])),
         "face_right_by_thickness_m": {
             f"{lo}-{hi}": float(face_right[(height >= lo) & (height < hi)].mean())
             for lo, hi in itertools.pairwise(THICKNESS)

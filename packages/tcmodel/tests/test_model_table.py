@@ -27,7 +27,7 @@ from tcmodel.model.poses import (
 )
 from tcmodel.model.rotations import quaternion_to_matrix, rot_z
 from tcmodel.model.table import Tables, box_rays, crop_windows, fit_tables, points, top_down
-from tcmodel.model.table_geometry import TableGeometry, pose_costs, project
+from tcmodel.model.table_geometry import TableGeometry, pose_costs, project, refine_loss
 from tcmodel.model.tcgrcnn import GEOMETRY_WEIGHTS
 
 CONFIG = GeneratorConfig(resolution=(160, 120))
@@ -272,12 +272,14 @@ def test_a_symmetric_twin_costs_what_the_label_costs(batch):
     torch.testing.assert_close(cost[:, 0], cost[:, 1], atol=0.1, rtol=0)
 
 
-def test_the_branch_learns_the_parts_of_a_few_samples(batch):
+@pytest.mark.parametrize("refine", [0.0, 0.16])
+def test_the_branch_learns_the_parts_of_a_few_samples(batch, refine):
     """Trained alone on four samples' ground-truth boxes (turned crops), the branch gets their
-    parts' rotations to a small error (symmetry-forgiving) and attach points to a few pixels."""
+    parts' rotations to a small error (symmetry-forgiving) and attach points to a few pixels,
+    with and without the attach close-up."""
     torch.manual_seed(0)
     cfg, b = batch
-    branch = TableGeometry(cfg)
+    branch = TableGeometry(dataclasses.replace(cfg, table_refine=refine))
     criterion = Criterion(**GEOMETRY_WEIGHTS)
     tool_boxes = [t["tool_box"] for t in b.targets]
     part_boxes = [t["part_boxes"] for t in b.targets]
@@ -349,6 +351,56 @@ def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
     n = sum(len(p) for p in boxes[1])
     assert out.part_rotations.shape == (n, 3, 3) and out.part_uv.shape == (n, 2)
     assert out.part_poses.embedding.shape == (n, 256)
+
+
+def test_the_close_up_is_centred_under_the_second_looks_point_and_gives_labels_back(batch):
+    """`table_refine`: the third look is centred on the table under the second look's attach
+    point and turned onto its heading; an answer equal to a label's offset in that frame makes
+    the label's attach pixel and costs nothing, a wrong one costs its L1, and a label outside
+    the close-up (the second look took the other end) is not learnt from."""
+    cfg, b = batch
+    branch = TableGeometry(dataclasses.replace(cfg, table_refine=0.16)).eval()
+    out = branch(
+        b.tool,
+        b.parts,
+        [t["tool_box"] for t in b.targets],
+        [t["part_boxes"] for t in b.targets],
+        b.views,
+    )
+    p = out.part_poses
+    _, face, end, yaw = p.answer()
+    second = p.points(face, end, yaw)
+    below = p.refine_centres - second  # straight down onto the table: along its normal
+    torch.testing.assert_close(
+        below.norm(dim=-1), (below * p.frames[..., 2]).sum(-1).abs(), atol=1e-5, rtol=0
+    )
+    torch.testing.assert_close(p.refine_frames, p.frames @ rot_z(yaw), atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.part_uv, project(p.refined, p.K))
+    obj = lambda k, v: pad_cat([t[k] for t in b.targets], 1, v)  # noqa: E731
+    labels, valid = obj("obj_xyz", 0.0), obj("obj_valid", False)
+    # move each close-up onto its part's first label so that the label lies inside it
+    p.refine_centres = labels[:, 0] + torch.tensor([0.01, -0.02, 0.0])
+    offset = (labels[:, 0] - p.refine_centres)[..., None]
+    exact = (p.refine_frames.transpose(-1, -2) @ offset)[..., 0] / p.refine_side
+    p.refine_local = exact
+    p.refined = p.refine_centres + (p.refine_frames @ (exact * p.refine_side)[..., None])[..., 0]
+    has = valid[:, 0]
+    assert int(has.sum()) >= 4
+    torch.testing.assert_close(
+        project(p.refined, p.K)[has], obj("obj_uv", 0.0)[:, 0][has], atol=1e-2, rtol=0
+    )
+    first = valid & (torch.arange(valid.shape[1]) == 0)
+    assert float(refine_loss(p, labels, first)) < 1e-6
+    p.refine_local = exact + torch.tensor([0.1, 0.0, 0.0])
+    torch.testing.assert_close(refine_loss(p, labels, first), torch.tensor(0.1 / 3))
+    far = labels + p.refine_frames[:, None, :, 0] * p.refine_side  # a side away along x
+    assert float(refine_loss(p, far, first)) == 0.0
+
+
+@pytest.mark.parametrize("side", [-0.1, 0.32, 0.5])
+def test_the_close_up_is_smaller_than_the_second_look(side):
+    with pytest.raises(ConfigError, match="table_refine"):
+        model_config("tc-grcnn-sr", "tiny", table_refine=side)
 
 
 @pytest.mark.parametrize("cells", [24, 72, 144])

@@ -110,6 +110,9 @@ class ModelConfig:
     # the part's attach point: "mlp", regressed from the second look's flattened 6x6 vector, or
     # "heatmap", the expectation of a heatmap over its 24x24 cells (model/attach_maps.py)
     table_attach: str = "mlp"
+    # metres a side of a third look at the part, centred where the second put its attach point
+    # and turned onto its heading, that regresses the point again from a close-up (0: none)
+    table_refine: float = 0.0
     # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
     pair_shape: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
@@ -137,6 +140,11 @@ class ModelConfig:
             )
         if self.table_attach not in ("mlp", "heatmap"):
             raise ConfigError(f"unknown table_attach {self.table_attach!r}; one of mlp, heatmap")
+        if not 0.0 <= self.table_refine < self.table_part:
+            raise ConfigError(
+                f"table_refine must be 0 (off) or a side in metres under table_part "
+                f"({self.table_part}), not {self.table_refine}"
+            )
         if self.sr_units not in ("metres", "pixels"):
             raise ConfigError(f"unknown sr_units {self.sr_units!r}; one of metres, pixels")
         if self.features not in ("fpn", "single"):

@@ -36,6 +36,7 @@ HEIGHT_LEVELS = (0.005, 0.01, 0.015, 0.02, 0.03, 0.04, 0.06)
 WIDTHS = {"logits": CLASSES * ENDS, "doubled": CLASSES * 2, "tilt": CLASSES * 2}
 ATTACH = CLASSES * ENDS * 3
 AXIS_NOISE = math.radians(5.0)  # training jitter of the second look's turn
+REFINE_NOISE = 0.01  # m: training jitter of the close-up's centre on the table
 
 
 @dataclass
@@ -54,6 +55,13 @@ class Poses:
     axis_frames: Tensor | None = None  # (N, 3, 3) camera_from_crop of that first look
     embedding: Tensor | None = None  # (N, D) the second look's hidden vector: the object's shape
     attach_in_crop: bool = False  # attach in the second look's crop frame, not heading-aligned
+    # the close-up (`TableGeometry.refine`): its raw answer in units of `refine_side`, its frame
+    # (camera_from_close-up) and centre on the table, and the attach point it makes (camera)
+    refine_local: Tensor | None = None  # (N, 3)
+    refine_frames: Tensor | None = None  # (N, 3, 3)
+    refine_centres: Tensor | None = None  # (N, 3)
+    refined: Tensor | None = None  # (N, 3)
+    refine_side: float = 0.0
 
     def subset(self, keep: Tensor) -> Poses:
         """The objects where `keep` (N,) is True."""
@@ -107,12 +115,17 @@ class TableGeometry(nn.Module):
             pose + attach, cfg.norm, width=width, channels=channels, cells=self.cells
         )
         self.tool_net = CropNet(pose, cfg.norm, width=width, channels=channels, cells=self.cells)
+        self.refine_side = cfg.table_refine
+        self.part_refine = None
+        if self.refine_side:
+            self.part_refine = CropNet(3, cfg.norm, width=width, channels=channels)
         self.part_axis = CropNet(2, cfg.norm, width=width, channels=channels)
         self.tool_axis = CropNet(2, cfg.norm, width=width, channels=channels)
         self.register_buffer(
             "levels", torch.tensor(HEIGHT_LEVELS) / cfg.depth_scale, persistent=False
         )
-        for net in (self.part_net, self.tool_net, self.part_axis, self.tool_axis):
+        nets = (self.part_net, self.tool_net, self.part_axis, self.tool_axis, self.part_refine)
+        for net in filter(None, nets):
             with torch.no_grad():  # start at even odds, no tilt, attach at the centre
                 net.mlp[-1].weight.mul_(0.01)
                 net.mlp[-1].bias.zero_()
@@ -157,7 +170,7 @@ class TableGeometry(nn.Module):
             where = out[:, pose:].reshape(n, CLASSES, ENDS, -1)
             if points is not None:  # (x, y) from the heatmaps, the height regressed
                 where = torch.cat([points(*levels).view(n, CLASSES, ENDS, 2), where], -1)
-        return Poses(
+        poses = Poses(
             logits.view(n, CLASSES, ENDS),
             doubled.view(n, CLASSES, 2),
             tilt.view(n, CLASSES, 2),
@@ -170,6 +183,44 @@ class TableGeometry(nn.Module):
             tables.frames[owner] @ rot_z(angles),
             embedding,
             attach_in_crop=points is not None,
+        )
+        if attach and self.part_refine is not None:
+            poses = self.refine(poses, view, heights, K, owner, turned)
+        return poses
+
+    def refine(
+        self, poses: Poses, view: Scene, heights: Tensor, K: Tensor, owner: Tensor, turned: Tensor
+    ) -> Poses:
+        """A third look: a close-up of `refine_side` metres centred on the table under the
+        attach point of the second look's top class, turned onto that class's heading, whose
+        answer is the point again as an offset from that centre. The second look finds the end
+        from the whole part; the close-up sees the cut face it ends in at finer cells."""
+        tables = view.tables
+        with torch.no_grad():
+            _, face, end, yaw = poses.answer()
+            point = poses.points(face, end, yaw)
+            normal = tables.normal[owner]
+            lift = ((point - tables.origin[owner]) * normal).sum(-1, keepdim=True)
+            centres = point - lift * normal
+            angles = turned + yaw
+            if self.training:  # the second look's point is a few centimetres off at test time
+                shift = torch.randn(len(owner), 2, 1, device=point.device, dtype=point.dtype)
+                centres = centres + (tables.frames[owner][..., :2] @ shift)[..., 0] * REFINE_NOISE
+                angles = angles + torch.randn_like(angles) * AXIS_NOISE
+        maps = top_down(
+            view.xyz, heights, tables, K, owner, centres, angles, self.refine_side, CROP
+        )
+        assert self.part_refine is not None
+        local, *_ = self.look(maps, self.part_refine)
+        frames = tables.frames[owner] @ rot_z(angles)
+        refined = centres + (frames @ (local * self.refine_side)[..., None])[..., 0]
+        return dataclasses.replace(
+            poses,
+            refine_local=local,
+            refine_frames=frames,
+            refine_centres=centres,
+            refined=refined,
+            refine_side=self.refine_side,
         )
 
     def forward(
@@ -206,7 +257,8 @@ class TableGeometry(nn.Module):
             False,
         )
         part_rotations, face, end, yaw = parts.answer()
-        uv = project(parts.points(face, end, yaw), parts.K)
+        point = parts.points(face, end, yaw) if parts.refined is None else parts.refined
+        uv = project(point, parts.K)
         side_px = parts.K[:, 0, 0] * parts.side / parts.centres[:, 2].clamp(min=1e-3)
         return ObjectGeometry(
             part_rotations,
@@ -268,6 +320,8 @@ def table_losses(
     has = obj_valid.any(-1)
     if not bool(has.any()):  # no part with a label: keep the part outputs in the graph for DDP
         zero = (parts.logits.sum() + parts.doubled.sum() + parts.tilt.sum()) * 0.0
+        if parts.refine_local is not None:
+            zero = zero + parts.refine_local.sum() * 0.0
         return zero + parts.attach.sum() * 0.0, tool_loss + zero
     sub = parts.subset(has)
     rot_cost, face, end, yaw = pose_costs(sub, obj_q_matrices[has])
@@ -286,4 +340,22 @@ def table_losses(
             .argmin(-1)
         )
     rows = rows[:, 0]
-    return attach_cost[rows, pick].mean(), rot_cost[rows, pick].mean() + tool_loss
+    attach = attach_cost[rows, pick].mean()
+    if sub.refine_local is not None:
+        attach = attach + refine_loss(sub, obj_xyz[has], obj_valid[has])
+    return attach, rot_cost[rows, pick].mean() + tool_loss
+
+
+def refine_loss(parts: Poses, labels: Tensor, valid: Tensor) -> Tensor:
+    """The close-up's L1 in its sides to the nearest of each part's (n, E, 3) camera-frame
+    equivalent attach points, over the parts whose label lies inside their close-up: where
+    the second look took the wrong end there is nothing near to learn from."""
+    assert parts.refine_local is not None and parts.refine_frames is not None
+    assert parts.refine_centres is not None
+    offset = (labels - parts.refine_centres[:, None])[..., None]
+    target = (parts.refine_frames.transpose(-1, -2)[:, None] @ offset)[..., 0] / parts.refine_side
+    inside = valid & (target[..., :2].abs() < 0.5).all(-1)
+    cost = (parts.refine_local[:, None] - target).abs().mean(-1).masked_fill(~inside, torch.inf)
+    cost = cost.min(-1).values
+    near = cost.isfinite()
+    return torch.where(near, cost, torch.zeros_like(cost)).sum() / near.sum().clamp(min=1)
