@@ -22,7 +22,7 @@ import time
 import numpy as np
 import torch
 from tcmodel.checkpoint import read_checkpoint
-from tcmodel.config import model_config
+from tcmodel.config import ModelConfig, model_config
 from tcmodel.data import ShardDataset, collate
 from tcmodel.model.losses import Criterion, pad_cat
 from tcmodel.model.rotations import quaternion_to_matrix
@@ -98,8 +98,12 @@ def main() -> None:
         "--table-attach", default="mlp", choices=["mlp", "heatmap"], help="the attach point's head"
     )
     p.add_argument(
-        "--table-refine", type=float, default=0.0, help="metres a side of the attach close-up"
+        "--table-refine",
+        type=float,
+        default=ModelConfig.table_refine,
+        help="metres a side of the attach close-up (0: none; default: the model's)",
     )
+    p.add_argument("--table-face", action="store_true", help="a third look for the face down")
     p.add_argument(
         "--init", default=None, help="start from this whole-model checkpoint's geometry branch"
     )
@@ -123,6 +127,7 @@ def main() -> None:
         table_cells=a.table_cells,
         table_attach=a.table_attach,
         table_refine=a.table_refine,
+        table_face=a.table_face,
         pair_shape=a.geometry == "table",
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)

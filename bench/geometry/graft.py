@@ -25,6 +25,7 @@ def main() -> None:
     p.add_argument(
         "--table-refine", type=float, default=None, help="the branch's close-up side, if it has one"
     )
+    p.add_argument("--note", default="", help="how the branch was trained, kept in the file")
     p.add_argument("--out", required=True)
     a = p.parse_args()
     base = read_checkpoint(a.base)
@@ -39,7 +40,10 @@ def main() -> None:
     }
     branch = torch.load(a.branch, map_location="cpu", weights_only=True)
     weights.update({f"geometry.{k}": v for k, v in branch.items()})
-    save_checkpoint(a.out, {"model_config": config, "model": weights})
+    # the base's training record, and what was put in its place, for `tcmodel export`'s .json
+    record = {k: base[k] for k in ("step", "best_val_ats", "wall_s", "train_args") if k in base}
+    record["grafted"] = {"branch": a.branch, "how": a.note} if a.note else {"branch": a.branch}
+    save_checkpoint(a.out, {"model_config": config, "model": weights, **record})
     build_model(read_checkpoint(a.out))  # every weight in place, none left over
     print(a.out)
 

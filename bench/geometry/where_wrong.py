@@ -15,7 +15,7 @@ import json
 
 import numpy as np
 import torch
-from tcmodel.config import model_config
+from tcmodel.config import ModelConfig, model_config
 from tcmodel.data import ShardDataset, collate
 from tcmodel.model.losses import pad_cat
 from tcmodel.model.poses import decompose
@@ -75,13 +75,20 @@ def main() -> None:
         help="the second look's cells of a branch alone (a whole model's checkpoint says)",
     )
     p.add_argument("--table-attach", choices=["mlp", "heatmap"], help="as --table-cells")
-    p.add_argument("--table-refine", type=float, help="as --table-cells")
+    p.add_argument(
+        "--table-refine", type=float, help="the close-up's side of a branch alone (default 0.1)"
+    )
     a = p.parse_args()
     torch.set_num_threads(1)
     weights, saved = branch_weights(a.branch)
     cells = a.table_cells or saved.get("table_cells", 48)
     attach = a.table_attach or saved.get("table_attach", "mlp")
-    refine = a.table_refine if a.table_refine is not None else saved.get("table_refine", 0.0)
+    # a branch alone has a close-up (of the default side unless told) and a face look when its
+    # weights do; a whole model's checkpoint says
+    has = {k.split(".")[0] for k in weights}
+    refine = saved.get("table_refine", ModelConfig.table_refine if "part_refine" in has else 0.0)
+    if a.table_refine is not None:
+        refine = a.table_refine
     cfg = model_config(
         "tc-grcnn-sr",
         "small",
@@ -89,6 +96,7 @@ def main() -> None:
         table_cells=cells,
         table_attach=attach,
         table_refine=refine,
+        table_face="part_face" in has,
     )
     branch = TableGeometry(cfg)
     branch.load_state_dict(weights)
@@ -122,6 +130,8 @@ def main() -> None:
             second = project(poses.points(face, end, yaw), poses.K)
             second_px = (second[:, None] - uv).norm(dim=-1).gather(1, nearest)
             same_face = valid & (label_face == face[:, None])
+            second_face = poses.logits.flatten(1).argmax(-1) // poses.logits.shape[-1]
+            second_face_right = (valid & (label_face == second_face[:, None])).any(-1)
             d = label_yaw - yaw[:, None]
             yaw_err = (
                 torch.rad2deg(torch.atan2(d.sin(), d.cos())).abs().masked_fill(~same_face, 999)
@@ -138,10 +148,11 @@ def main() -> None:
                         float(height[k]),
                         float(px[k, 0]),
                         float(second_px[k, 0]),
+                        bool(second_face_right[k]),
                     )
                 )
     x = np.array(rows)
-    rot, face_right, yaw_err, equivalents, height, px, second_px = x.T
+    rot, face_right, yaw_err, equivalents, height, px, second_px, second_face = x.T
     face_right = face_right.astype(bool)
     near = rot <= 30
     report = {
@@ -149,6 +160,7 @@ def main() -> None:
         "rot_deg_median": float(np.median(rot)),
         "rot_within_30": float((rot <= 30).mean()),
         "face_right": float(face_right.mean()),
+        "second_look_face_right": float(second_face.mean()),
         "given_face_end_reversed": float((yaw_err[face_right] > 150).mean()),
         "given_face_within_30": float((rot[face_right] <= 30).mean()),
         "no_symmetry_within_30": float((rot[equivalents == 1] <= 30).mean()),

@@ -13,7 +13,7 @@ import torch
 from scipy.spatial.transform import Rotation
 from tcgen import GeneratorConfig
 from tcgen.generate import generate_sample
-from tcmodel.config import ConfigError, model_config
+from tcmodel.config import ConfigError, ModelConfig, model_config
 from tcmodel.data import collate, encode
 from tcmodel.model import table
 from tcmodel.model.losses import Criterion, pad_cat
@@ -27,7 +27,13 @@ from tcmodel.model.poses import (
 )
 from tcmodel.model.rotations import quaternion_to_matrix, rot_z
 from tcmodel.model.table import Tables, box_rays, crop_windows, fit_tables, points, top_down
-from tcmodel.model.table_geometry import TableGeometry, pose_costs, project, refine_loss
+from tcmodel.model.table_geometry import (
+    TableGeometry,
+    face_loss,
+    pose_costs,
+    project,
+    refine_loss,
+)
 from tcmodel.model.tcgrcnn import GEOMETRY_WEIGHTS
 
 CONFIG = GeneratorConfig(resolution=(160, 120))
@@ -272,14 +278,14 @@ def test_a_symmetric_twin_costs_what_the_label_costs(batch):
     torch.testing.assert_close(cost[:, 0], cost[:, 1], atol=0.1, rtol=0)
 
 
-@pytest.mark.parametrize("refine", [0.0, 0.16])
-def test_the_branch_learns_the_parts_of_a_few_samples(batch, refine):
+@pytest.mark.parametrize(("refine", "face"), [(0.0, False), (0.16, True)])
+def test_the_branch_learns_the_parts_of_a_few_samples(batch, refine, face):
     """Trained alone on four samples' ground-truth boxes (turned crops), the branch gets their
     parts' rotations to a small error (symmetry-forgiving) and attach points to a few pixels,
-    with and without the attach close-up."""
+    with and without the attach close-up and the face look."""
     torch.manual_seed(0)
     cfg, b = batch
-    branch = TableGeometry(dataclasses.replace(cfg, table_refine=refine))
+    branch = TableGeometry(dataclasses.replace(cfg, table_refine=refine, table_face=face))
     criterion = Criterion(**GEOMETRY_WEIGHTS)
     tool_boxes = [t["tool_box"] for t in b.targets]
     part_boxes = [t["part_boxes"] for t in b.targets]
@@ -395,6 +401,49 @@ def test_the_close_up_is_centred_under_the_second_looks_point_and_gives_labels_b
     torch.testing.assert_close(refine_loss(p, labels, first), torch.tensor(0.1 / 3))
     far = labels + p.refine_frames[:, None, :, 0] * p.refine_side  # a side away along x
     assert float(refine_loss(p, far, first)) == 0.0
+
+
+def test_the_face_look_picks_the_face_and_keeps_the_second_looks_end(batch):
+    """`table_face`: the answer's face is the face look's, its heading the one of that face
+    that points the way the second look's did; the loss asks the face of a label whose x axis
+    points that way, and nothing of a part whose labels all point the other way."""
+    cfg, b = batch
+    branch = TableGeometry(dataclasses.replace(cfg, table_face=True)).eval()
+    boxes = [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets]
+    p = branch(b.tool, b.parts, *boxes, b.views).part_poses
+    second = dataclasses.replace(p, faces=None)
+    _, _, _, yaw = second.answer()
+    torch.testing.assert_close(p.face_yaw, yaw)
+    for want in range(6):  # each face in turn, whatever the second look said
+        p.faces = torch.nn.functional.one_hot(torch.full((len(yaw),), want), 6).float() * 50
+        _, face, _, turned = p.answer()
+        assert bool((face == want).all())
+        assert bool((torch.cos(turned - yaw) > 0).all()), "the end was not kept"
+        rows = torch.arange(len(face))
+        torch.testing.assert_close(
+            turned.remainder(math.pi), axis_angle(p.doubled[rows, face]).remainder(math.pi)
+        )
+    # a label with its -y axis up (class 4) and its x axis along the second look's heading, and
+    # the same turned by a half turn about the table's normal, pointing the other way
+    label_face = torch.full((len(yaw),), 4)
+    along = p.frames @ compose(label_face, yaw, torch.zeros(len(yaw), 2))
+    back = p.frames @ compose(label_face, yaw + math.pi, torch.zeros(len(yaw), 2))
+    p.faces = torch.nn.functional.one_hot(label_face, 6).float() * 50
+    assert float(face_loss(p, along)) < 1e-6
+    assert float(face_loss(p, back)) == 0.0  # not asked
+    p.faces = torch.zeros(len(yaw), 6)
+    torch.testing.assert_close(face_loss(p, along), torch.tensor(math.log(6)))
+
+
+def test_new_models_have_a_close_up_and_old_checkpoints_none():
+    """The close-up is on for new models; a checkpoint's config from before it has no
+    `table_refine` and must build without one, or its weights would not fit."""
+    assert model_config("tc-grcnn-sr", "small").table_refine == 0.1
+    assert model_config("tc-grcnn-sr", "tiny").table_refine == 0.0  # too coarse a picture for it
+    old = model_config("tc-grcnn-sr", "small").to_dict()
+    del old["table_refine"]
+    assert ModelConfig.from_dict(old).table_refine == 0.0
+    assert TableGeometry(ModelConfig.from_dict(old)).part_refine is None
 
 
 @pytest.mark.parametrize("side", [-0.1, 0.32, 0.5])

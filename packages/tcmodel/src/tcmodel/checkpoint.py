@@ -109,7 +109,9 @@ def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Pa
     weights = {
         k: v.half() if half and v.is_floating_point() else v for k, v in ckpt["model"].items()
     }
-    keep = {k: ckpt[k] for k in ("step", "best_val_ats", "wall_s", "train_args") if k in ckpt}
+    # how it was trained; a graft (bench/geometry/graft.py) also says what was put in
+    record = ("step", "best_val_ats", "wall_s", "train_args", "grafted")
+    keep = {k: ckpt[k] for k in record if k in ckpt}
     info = {
         "model_config": ckpt["model_config"],
         **keep,

@@ -112,7 +112,10 @@ class ModelConfig:
     table_attach: str = "mlp"
     # metres a side of a third look at the part, centred where the second put its attach point
     # and turned onto its heading, that regresses the point again from a close-up (0: none)
-    table_refine: float = 0.0
+    table_refine: float = 0.1
+    # a third look at the whole part turned onto the second's heading with its end, that reads
+    # the face down again, given the end
+    table_face: bool = False
     # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
     pair_shape: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
@@ -194,6 +197,7 @@ class ModelConfig:
         kw.setdefault("box_sampling", 2)
         kw.setdefault("sr_units", "pixels")  # and before metric squares
         kw.setdefault("pair_shape", False)  # and before the pairs' shape term
+        kw.setdefault("table_refine", 0.0)  # and before the attach close-up
         return cls(**kw)
 
 
@@ -237,6 +241,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "rpn_batch_per_image": 256,
         "rpn_fg_iou": 0.5,  # small boxes on a coarse grid: few anchors reach 0.6
         "rpn_bg_iou": 0.4,
+        # no attach close-up: at 128x96 a pixel is 6 to 8 mm on the table, so the close-up's
+        # 2 mm cells would see no more than the second look's 6.7 mm
+        "table_refine": 0.0,
     },
 }
 

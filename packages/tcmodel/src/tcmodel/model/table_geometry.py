@@ -62,6 +62,10 @@ class Poses:
     refine_centres: Tensor | None = None  # (N, 3)
     refined: Tensor | None = None  # (N, 3)
     refine_side: float = 0.0
+    # the face look (`TableGeometry.read_face`): its (N, 6) logits of the face down, read on a
+    # crop turned by `face_yaw` (N,), the second look's heading with its end
+    faces: Tensor | None = None
+    face_yaw: Tensor | None = None
 
     def subset(self, keep: Tensor) -> Poses:
         """The objects where `keep` (N,) is True."""
@@ -81,6 +85,11 @@ class Poses:
         face, end = flat // ENDS, flat % ENDS
         rows = torch.arange(len(flat), device=flat.device)
         yaw = yaw_of(axis_angle(self.doubled[rows, face]), end)
+        if self.faces is not None:  # the face look's face, at the end the second look saw
+            face = self.faces.argmax(-1)
+            axis = axis_angle(self.doubled[rows, face])
+            end = end_of(yaw, axis)
+            yaw = yaw_of(axis, end)
         return self.frames @ compose(face, yaw, self.tilt[rows, face]), face, end, yaw
 
     def points(self, face: Tensor, end: Tensor, yaw: Tensor) -> Tensor:
@@ -119,12 +128,22 @@ class TableGeometry(nn.Module):
         self.part_refine = None
         if self.refine_side:
             self.part_refine = CropNet(3, cfg.norm, width=width, channels=channels)
+        self.part_face = None
+        if cfg.table_face:
+            self.part_face = CropNet(CLASSES, cfg.norm, width=width, channels=channels)
         self.part_axis = CropNet(2, cfg.norm, width=width, channels=channels)
         self.tool_axis = CropNet(2, cfg.norm, width=width, channels=channels)
         self.register_buffer(
             "levels", torch.tensor(HEIGHT_LEVELS) / cfg.depth_scale, persistent=False
         )
-        nets = (self.part_net, self.tool_net, self.part_axis, self.tool_axis, self.part_refine)
+        nets = (
+            self.part_net,
+            self.tool_net,
+            self.part_axis,
+            self.tool_axis,
+            self.part_refine,
+            self.part_face,
+        )
         for net in filter(None, nets):
             with torch.no_grad():  # start at even odds, no tilt, attach at the centre
                 net.mlp[-1].weight.mul_(0.01)
@@ -184,9 +203,30 @@ class TableGeometry(nn.Module):
             embedding,
             attach_in_crop=points is not None,
         )
+        if attach and self.part_face is not None:
+            poses = self.read_face(poses, view, heights, K, owner, turned)
         if attach and self.part_refine is not None:
             poses = self.refine(poses, view, heights, K, owner, turned)
         return poses
+
+    def read_face(
+        self, poses: Poses, view: Scene, heights: Tensor, K: Tensor, owner: Tensor, turned: Tensor
+    ) -> Poses:
+        """A third look at the whole part, turned onto the second look's heading with its end,
+        so that the part's x axis points along the crop's: which face is down, given the end.
+        The second look tells 12 (face, end) classes on a part that may point either way; this
+        one tells 6 faces on a part that always points the same way."""
+        with torch.no_grad():
+            *_, yaw = poses.answer()
+            angles = turned + yaw
+            if self.training:
+                angles = angles + torch.randn_like(angles) * AXIS_NOISE
+        maps = top_down(
+            view.xyz, heights, view.tables, K, owner, poses.centres, angles, poses.side, CROP
+        )
+        assert self.part_face is not None
+        faces, *_ = self.look(maps, self.part_face)
+        return dataclasses.replace(poses, faces=faces, face_yaw=yaw)
 
     def refine(
         self, poses: Poses, view: Scene, heights: Tensor, K: Tensor, owner: Tensor, turned: Tensor
@@ -322,6 +362,8 @@ def table_losses(
         zero = (parts.logits.sum() + parts.doubled.sum() + parts.tilt.sum()) * 0.0
         if parts.refine_local is not None:
             zero = zero + parts.refine_local.sum() * 0.0
+        if parts.faces is not None:
+            zero = zero + parts.faces.sum() * 0.0
         return zero + parts.attach.sum() * 0.0, tool_loss + zero
     sub = parts.subset(has)
     rot_cost, face, end, yaw = pose_costs(sub, obj_q_matrices[has])
@@ -343,7 +385,10 @@ def table_losses(
     attach = attach_cost[rows, pick].mean()
     if sub.refine_local is not None:
         attach = attach + refine_loss(sub, obj_xyz[has], obj_valid[has])
-    return attach, rot_cost[rows, pick].mean() + tool_loss
+    rotation = rot_cost[rows, pick].mean() + tool_loss
+    if sub.faces is not None:
+        rotation = rotation + face_loss(sub, obj_q_matrices[has][rows, pick])
+    return attach, rotation
 
 
 def refine_loss(parts: Poses, labels: Tensor, valid: Tensor) -> Tensor:
@@ -359,3 +404,16 @@ def refine_loss(parts: Poses, labels: Tensor, valid: Tensor) -> Tensor:
     cost = cost.min(-1).values
     near = cost.isfinite()
     return torch.where(near, cost, torch.zeros_like(cost)).sum() / near.sum().clamp(min=1)
+
+
+def face_loss(parts: Poses, labels: Tensor) -> Tensor:
+    """The face look's cross-entropy to the face of each part's (n, 3, 3) label, the equivalent
+    that the rest of the loss trains the second look's heading and tilt towards (so that the
+    face it picks comes with a trained heading), over the parts whose label's x axis points the
+    way the face look's crop was turned (within 90 degrees): where the end was wrong, no face
+    is asked."""
+    assert parts.faces is not None and parts.face_yaw is not None
+    face, yaw, _ = decompose(parts.frames.transpose(-1, -2) @ labels)
+    asked = torch.cos(yaw - parts.face_yaw) > 0
+    ce = F.cross_entropy(parts.faces, face, reduction="none")
+    return torch.where(asked, ce, torch.zeros_like(ce)).sum() / asked.sum().clamp(min=1)
