@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 import tcmodel
-from tcmodel.checkpoint import CheckpointError
+from tcmodel.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from tcmodel.cli import main
 
 REPORT_KEYS = {
@@ -169,6 +169,21 @@ def test_exported_checkpoint_is_smaller_and_predicts_the_same(trained_ckpt, samp
     half = tcmodel.load(out).predict(s.tool_depth, s.parts_depth, s.camera).prediction
     assert half.part_boxes.shape == full.part_boxes.shape  # (near-ties may swap ranks)
     assert abs(half.scores - full.scores).max() < 0.02
+
+
+def test_an_exported_graft_says_what_was_put_in(trained_ckpt, tmp_path):
+    """A checkpoint from bench/geometry/graft.py carries, beside the base's training record,
+    what was grafted; the exported file's .json keeps both, so the shipped model says how its
+    branch was trained."""
+    ckpt = read_checkpoint(trained_ckpt)
+    grafted = {"branch": "branch.pt", "how": "3,500 steps alone"}
+    keep = ("model_config", "model", "step", "train_args")
+    save_checkpoint(tmp_path / "g.pt", {**{k: ckpt[k] for k in keep}, "grafted": grafted})
+    out = tmp_path / "model.pt"
+    assert main(["export", "--ckpt", str(tmp_path / "g.pt"), "--out", str(out)]) == 0
+    info = json.loads(out.with_suffix(".json").read_text())
+    assert info["grafted"] == grafted and info["step"] == 3
+    assert read_checkpoint(out)["grafted"] == grafted
 
 
 def test_missing_checkpoint(tmp_path, val_dir, capsys):
