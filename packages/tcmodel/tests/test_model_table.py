@@ -278,14 +278,13 @@ def test_a_symmetric_twin_costs_what_the_label_costs(batch):
     torch.testing.assert_close(cost[:, 0], cost[:, 1], atol=0.1, rtol=0)
 
 
-@pytest.mark.parametrize(("refine", "face"), [(0.0, False), (0.16, True)])
-def test_the_branch_learns_the_parts_of_a_few_samples(batch, refine, face):
+def test_the_branch_learns_the_parts_of_a_few_samples(batch):
     """Trained alone on four samples' ground-truth boxes (turned crops), the branch gets their
     parts' rotations to a small error (symmetry-forgiving) and attach points to a few pixels,
-    with and without the attach close-up and the face look."""
+    with every look on: the attach close-up and the face look (one run: each costs a minute)."""
     torch.manual_seed(0)
     cfg, b = batch
-    branch = TableGeometry(dataclasses.replace(cfg, table_refine=refine, table_face=face))
+    branch = TableGeometry(dataclasses.replace(cfg, table_refine=0.16, table_face=True))
     criterion = Criterion(**GEOMETRY_WEIGHTS)
     tool_boxes = [t["tool_box"] for t in b.targets]
     part_boxes = [t["part_boxes"] for t in b.targets]
