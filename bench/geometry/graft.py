@@ -13,7 +13,12 @@ from __future__ import annotations
 import argparse
 
 import torch
-from tcmodel.checkpoint import build_model, read_checkpoint, save_checkpoint
+from tcmodel.checkpoint import (
+    TRAINING_RECORD,
+    build_model,
+    read_checkpoint,
+    save_checkpoint,
+)
 from tcmodel.config import ModelConfig
 
 
@@ -41,7 +46,7 @@ def main() -> None:
     branch = torch.load(a.branch, map_location="cpu", weights_only=True)
     weights.update({f"geometry.{k}": v for k, v in branch.items()})
     # the base's training record, and what was put in its place, for `tcmodel export`'s .json
-    record = {k: base[k] for k in ("step", "best_val_ats", "wall_s", "train_args") if k in base}
+    record = {k: base[k] for k in TRAINING_RECORD if k in base}
     record["grafted"] = {"branch": a.branch, "how": a.note} if a.note else {"branch": a.branch}
     save_checkpoint(a.out, {"model_config": config, "model": weights, **record})
     build_model(read_checkpoint(a.out))  # every weight in place, none left over

@@ -10,6 +10,7 @@ and by symmetry.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 
@@ -130,7 +131,7 @@ def main() -> None:
             second = project(poses.points(face, end, yaw), poses.K)
             second_px = (second[:, None] - uv).norm(dim=-1).gather(1, nearest)
             same_face = valid & (label_face == face[:, None])
-            second_face = poses.logits.flatten(1).argmax(-1) // poses.logits.shape[-1]
+            _, second_face, _, _ = dataclasses.replace(poses, faces=None).answer()
             second_face_right = (valid & (label_face == second_face[:, None])).any(-1)
             d = label_yaw - yaw[:, None]
             yaw_err = (

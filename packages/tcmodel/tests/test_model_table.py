@@ -47,6 +47,12 @@ def batch():
     return cfg, collate([encode(s, cfg.input_size, cfg.depth_scale) for s in samples])
 
 
+def on_labels_boxes(branch: TableGeometry, b):
+    """The branch's answers for a batch's tool and parts on their labelled boxes."""
+    boxes = [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets]
+    return branch(b.tool, b.parts, *boxes, b.views)
+
+
 def test_poses_split_and_compose_back():
     r = torch.tensor(Rotation.random(500, random_state=1).as_matrix(), dtype=torch.float64)
     face, yaw, tilt = decompose(r)
@@ -214,13 +220,7 @@ def test_answers_equal_to_the_labels_give_the_labels_back(batch, attach):
     pixel: the table fit, the frames, the turns and the projection agree with the labels."""
     cfg, b = batch
     branch = TableGeometry(dataclasses.replace(cfg, table_attach=attach)).train()
-    out = branch(
-        b.tool,
-        b.parts,
-        [t["tool_box"] for t in b.targets],
-        [t["part_boxes"] for t in b.targets],
-        b.views,
-    )
+    out = on_labels_boxes(branch, b)
     p = out.part_poses
     obj = lambda k, v: pad_cat([t[k] for t in b.targets], 1, v)[:, 0]  # noqa: E731
     valid = obj("obj_valid", False)
@@ -258,13 +258,7 @@ def test_a_symmetric_twin_costs_what_the_label_costs(batch):
     for a part with that symmetry) cost the same when each is the prediction."""
     cfg, b = batch
     branch = TableGeometry(cfg).eval()
-    out = branch(
-        b.tool,
-        b.parts,
-        [t["tool_box"] for t in b.targets],
-        [t["part_boxes"] for t in b.targets],
-        b.views,
-    )
+    out = on_labels_boxes(branch, b)
     p = out.part_poses
     labels = torch.tensor(
         Rotation.random(len(p.logits), random_state=2).as_matrix(), dtype=torch.float32
@@ -350,10 +344,9 @@ def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
 
     monkeypatch.setattr(table_geometry, "top_down", recorded)
     fine = TableGeometry(dataclasses.replace(cfg, table_cells=96)).eval()
-    boxes = [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets]
-    out = fine(b.tool, b.parts, *boxes, b.views)
+    out = on_labels_boxes(fine, b)
     assert sizes == [48, 96, 48, 96]  # parts' two looks, then the tool's
-    n = sum(len(p) for p in boxes[1])
+    n = sum(len(t["part_boxes"]) for t in b.targets)
     assert out.part_rotations.shape == (n, 3, 3) and out.part_uv.shape == (n, 2)
     assert out.part_poses.embedding.shape == (n, 256)
 
@@ -365,13 +358,7 @@ def test_the_close_up_is_centred_under_the_second_looks_point_and_gives_labels_b
     the close-up (the second look took the other end) is not learnt from."""
     cfg, b = batch
     branch = TableGeometry(dataclasses.replace(cfg, table_refine=0.16)).eval()
-    out = branch(
-        b.tool,
-        b.parts,
-        [t["tool_box"] for t in b.targets],
-        [t["part_boxes"] for t in b.targets],
-        b.views,
-    )
+    out = on_labels_boxes(branch, b)
     p = out.part_poses
     _, face, end, yaw = p.answer()
     second = p.points(face, end, yaw)
@@ -408,8 +395,7 @@ def test_the_face_look_picks_the_face_and_keeps_the_second_looks_end(batch):
     points that way, and nothing of a part whose labels all point the other way."""
     cfg, b = batch
     branch = TableGeometry(dataclasses.replace(cfg, table_face=True)).eval()
-    boxes = [t["tool_box"] for t in b.targets], [t["part_boxes"] for t in b.targets]
-    p = branch(b.tool, b.parts, *boxes, b.views).part_poses
+    p = on_labels_boxes(branch, b).part_poses
     second = dataclasses.replace(p, faces=None)
     _, _, _, yaw = second.answer()
     torch.testing.assert_close(p.face_yaw, yaw)

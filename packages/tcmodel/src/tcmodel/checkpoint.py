@@ -99,6 +99,11 @@ def read_checkpoint(path: str | Path, variant: str | None = None) -> dict[str, A
     return ckpt
 
 
+# how a checkpoint's weights were trained, kept by `export_checkpoint`; a graft
+# (bench/geometry/graft.py) also says what was put in
+TRAINING_RECORD = ("step", "best_val_ats", "wall_s", "train_args", "grafted")
+
+
 def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
     """A checkpoint for shipping: the weights (float16 when `half`) and the model config, without
     the optimiser and data-stream state that only resuming needs; loads like any checkpoint.
@@ -109,9 +114,7 @@ def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Pa
     weights = {
         k: v.half() if half and v.is_floating_point() else v for k, v in ckpt["model"].items()
     }
-    # how it was trained; a graft (bench/geometry/graft.py) also says what was put in
-    record = ("step", "best_val_ats", "wall_s", "train_args", "grafted")
-    keep = {k: ckpt[k] for k in record if k in ckpt}
+    keep = {k: ckpt[k] for k in TRAINING_RECORD if k in ckpt}
     info = {
         "model_config": ckpt["model_config"],
         **keep,
