@@ -306,6 +306,21 @@ def test_predict_takes_a_camera_dict(trained_ckpt, samples):
     assert any(p is not None and p[2] > 0.5 for p in xyz)  # metres in front of the camera
 
 
+def test_predicted_attach_points_in_3d_are_the_branch_s_own(trained_ckpt, samples):
+    """A table-frame model regresses its attach points in 3D: `attach_xyz` is that point, which
+    projects onto its attach pixel, not the surface seen there (a cut face's centre lies inside
+    the part, below the surface the camera sees)."""
+    s = samples[1]
+    result = tcmodel.load(trained_ckpt).predict(s.tool_depth, s.parts_depth, s.camera)
+    p = result.prediction
+    assert p.attach_xyz is not None and p.attach_xyz.shape == (len(p.pairs), 2, 3)
+    uv = s.camera.project(p.attach_xyz.reshape(-1, 3)).reshape(-1, 2, 2)
+    assert np.abs(uv - p.attach_uv).max() < 0.01
+    listed = result.to_dict()["pairs"][0]
+    k = int(np.argmax(p.scores))
+    assert np.allclose(listed["attach_xyz"], p.attach_xyz[k], atol=1e-5)
+
+
 def _interrupted_job(directory, listed_shards: int, n: int):
     """A job directory as a killed `tcgen shard` leaves it: some shards, a manifest saying
     `complete: false`."""

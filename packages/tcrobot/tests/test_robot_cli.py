@@ -144,6 +144,22 @@ def test_raw_files_and_the_shard_give_the_same_model_plan(shard, tiny_checkpoint
         assert json.loads(a.read_text()) == json.loads(b.read_text())
 
 
+def test_a_table_frame_model_s_attach_points_reach_the_planner_in_3d(shard, tiny_checkpoint):
+    """The table-frame branch regresses each attach point in 3D; the planner takes that point as
+    it takes the oracle's, rather than estimating one from the pixel."""
+    import tcmodel
+    from tcrobot.prediction import from_tcmodel
+
+    s = read_sample(shard, 2)
+    result = tcmodel.load(tiny_checkpoint).predict(s.tool_depth, s.parts_depth, s.camera)
+    p = result.prediction
+    top = int(np.argmax(p.scores))
+    prediction = from_tcmodel(result)
+    assert prediction.attach_xyz is not None
+    assert np.allclose(prediction.attach_xyz, p.attach_xyz[top])
+    assert np.allclose(s.camera.project(prediction.attach_xyz), prediction.attach_uv, atol=0.01)
+
+
 def test_plan_without_a_source_uses_the_default_checkpoint(
     shard, tiny_checkpoint, tmp_path, monkeypatch, capsys
 ):

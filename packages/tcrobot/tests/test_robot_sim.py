@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from tcrobot import Prediction, make_plan, oracle
 from tcrobot.draw_build import CAPTION, PANEL, draw_build
-from tcrobot.sim import SUCCESS_IOU, built_and_reference, built_iou, execute
+from tcrobot.sim import SUCCESS_IOU, attach_images, built_and_reference, built_iou, execute
 
 
 def test_oracle_rebuilds_the_reference_tool(scenes, oracle_outcomes):
@@ -84,6 +84,61 @@ def test_a_model_s_boxes_in_another_order_build_the_same(scenes, oracle_outcomes
         assert outcome.iou == out.iou
         tried += 1
     assert tried == 8
+
+
+def end_for_end(sample, right: Prediction, m: int) -> Prediction | None:
+    """The oracle's prediction with its part m turned by the first of the part's symmetries that
+    carries its attach point more than 2 cm away (a rod end for end): another label that builds
+    the same tool. None when the part has no such turn."""
+    part = sample.parts[right.pair[m]]
+    symmetry = part.symmetry
+    if symmetry is None or not symmetry["turns"]:
+        return None
+    centre = np.asarray(symmetry["center"])
+    for q in symmetry["turns"]:
+        turn = Rotation.from_quat(q)
+        a = turn.apply(-centre) + centre  # where the attach point (the origin) goes
+        if np.linalg.norm(a) > 0.02:
+            break
+    else:
+        return None
+    R = Rotation.from_quat(part.pose.orientation)
+    point = R.apply(a) + np.asarray(part.pose.position)
+    quaternions, xyz, uv = right.quaternions.copy(), right.attach_xyz.copy(), right.attach_uv.copy()
+    quaternions[m] = (Rotation.from_quat(quaternions[m]) * R * turn.inv() * R.inv()).as_quat()
+    xyz[m], uv[m] = point, sample.camera.project(point[None])[0]
+    return Prediction(right.boxes, right.pair, right.score, uv, quaternions, xyz)
+
+
+def test_a_symmetric_part_placed_end_for_end_builds_the_same(scenes, oracle_outcomes):
+    """A part that its symmetry maps onto itself end for end has its cut face at either end: a
+    plan that attaches the other end builds the same tool, and must pass as the oracle's does
+    (the built tool's joint is taken at the image of the attach point the plan meant)."""
+    tried = []
+    for scene, out in zip(scenes, oracle_outcomes, strict=True):
+        s = scene.sample
+        if not out.success:
+            continue
+        for m in (0, 1):
+            turned = end_for_end(s, oracle(s), m)
+            if turned is None:
+                continue
+            outcome = execute(scene, make_plan(turned, s.parts_depth, s.camera))
+            tried.append((s.scene_index, outcome.success, round(outcome.iou - out.iou, 3)))
+    assert len(tried) >= 5, tried
+    assert sum(ok for _, ok, _ in tried) >= 0.9 * len(tried), tried
+    assert all(abs(change) <= 0.1 for _, _, change in tried), tried
+
+
+def test_attach_images_of_a_rod_are_its_two_ends():
+    """A rod 0.2 m long along x with its attach point at one end (the origin): a half turn about
+    its middle carries the point to the other end, and its axis of revolution keeps it there."""
+    symmetry = {"center": [0.1, 0.0, 0.0], "axis": [1.0, 0.0, 0.0], "turns": [[0, 0, 1, 0]]}
+    images = attach_images(symmetry)
+    assert np.allclose(images[0], 0.0)
+    ends = np.unique(np.round(images, 9), axis=0)
+    assert np.allclose(ends, [[0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    assert np.allclose(attach_images(None), [[0.0, 0.0, 0.0]])
 
 
 def test_a_wrong_pair_fails(scenes):

@@ -137,6 +137,8 @@ class Prediction:
     scores: np.ndarray  # (P,) fitness scores
     attach_uv: np.ndarray  # (P, 2, 2)
     quaternions: np.ndarray  # (P, 2, 4)
+    # (P, 2, 3) camera-frame attach points in metres, from a model that knows them in 3D
+    attach_xyz: np.ndarray | None = None
 
 
 @dataclass

@@ -42,6 +42,8 @@ def to_native(out: dict[str, Any], scale: tuple[float, float]) -> Prediction:
         scores=out["scores"].numpy().astype(np.float64),
         attach_uv=(uv + 0.5) / np.array([sx, sy]) - 0.5,
         quaternions=q,
+        # metres in the camera frame: the same at any input size
+        attach_xyz=out["attach_xyz"].numpy().astype(np.float64) if "attach_xyz" in out else None,
     )
 
 
@@ -67,7 +69,9 @@ class Result:
                 "attach_uv": p.attach_uv[k].round(2).tolist(),
                 "quaternions": p.quaternions[k].round(5).tolist(),
             }
-            if self.camera is not None:
+            if p.attach_xyz is not None:
+                item["attach_xyz"] = p.attach_xyz[k].round(5).tolist()
+            elif self.camera is not None:  # older models: the surface seen at the pixel
                 item["attach_xyz"] = [
                     _listed(self.camera.backproject(p.attach_uv[k][m], self.parts_depth_m))
                     for m in range(2)

@@ -25,8 +25,9 @@ class Prediction:
 
     `boxes` holds every detected part (x1, y1, x2, y2); `pair` indexes it. `quaternions` are
     (x, y, z, w), camera frame, each turning its part from its table pose to its pose in the
-    reference tool as that lies in the tool scene. `attach_xyz` (camera frame) is known only to
-    the oracle; a model gives pixels, and the planner finds the 3D point from the depth.
+    reference tool as that lies in the tool scene. `attach_xyz` (camera frame) is the oracle's
+    and a table-frame model's (which regresses the point in 3D); without it the planner
+    estimates the 3D point from the pixel and the depth.
     """
 
     boxes: np.ndarray  # (n, 4)
@@ -74,8 +75,9 @@ def oracle(sample: Sample, pair: tuple[int, int] | None = None) -> Prediction:
 def from_tcmodel(result: Any) -> Prediction:
     """The top-scored pair of a `tcmodel.predict.Result` (or its `Prediction`).
 
-    tcmodel also reports an `attach_xyz` read from the depth at the attach pixel; that is the
-    surface seen there, not the cut face's centre, so it is not used (the planner estimates it).
+    A table-frame model's attach points come in 3D as it regressed them; an older model's
+    `attach_xyz` is the surface seen at the attach pixel, not the cut face's centre, so it is
+    not used (the planner estimates the point from the pixel).
     """
     p = getattr(result, "prediction", result)
     scores = np.asarray(p.scores, dtype=np.float64)
@@ -88,6 +90,7 @@ def from_tcmodel(result: Any) -> Prediction:
         score=float(scores[k]),
         attach_uv=np.asarray(p.attach_uv[k]),
         quaternions=np.asarray(p.quaternions[k]),
+        attach_xyz=None if p.attach_xyz is None else np.asarray(p.attach_xyz[k]),
         tool_box=np.asarray(p.tool_box),
     )
 

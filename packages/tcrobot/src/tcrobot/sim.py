@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 from tcgen.construct import Table
 from tcgen.generate import Scene
 from tcgen.geometry import apply
+from tcgen.sample import Symmetry
 
 from .grasp import Gripper
 from .plan import Plan
@@ -31,6 +32,7 @@ PART_TOLERANCE = 0.005  # m the built tool may press into another part
 TABLE_TOLERANCE = 0.01  # m the built tool may press into the table (it settles when let go)
 TABLE_HALF_SIZE = 0.5
 PICK_RADIUS_PX = 3  # window about a pick's pixel in which the picked part is looked up
+AXIS_STEPS = 72  # a symmetry axis's turns sampled every 5 degrees for a part's attach images
 
 
 @dataclass
@@ -186,23 +188,46 @@ def _joint_of_pair(table: Table, pair: tuple[int, int]) -> np.ndarray:
     return table.joints[c]
 
 
+def attach_images(symmetry: Symmetry | None) -> np.ndarray:
+    """(M, 3) part-frame points that the part's symmetries carry its attach point (the frame's
+    origin) to, the origin first: the turns map the part onto itself, so a cut face at any of
+    them builds the same tool (a rod placed end for end is the same rod)."""
+    if symmetry is None:
+        return np.zeros((1, 3))
+    centre = np.asarray(symmetry["center"], dtype=np.float64)
+    turns = Rotation.concatenate(
+        [Rotation.identity(), *(Rotation.from_quat(q) for q in symmetry["turns"])]
+    )
+    if symmetry["axis"] is not None:
+        axis = np.asarray(symmetry["axis"], dtype=np.float64)
+        theta = np.arange(AXIS_STEPS) * (2 * np.pi / AXIS_STEPS)
+        twists = Rotation.from_rotvec(theta[:, None] * axis / np.linalg.norm(axis))
+        turns = Rotation.concatenate([twists * t for t in turns])
+    return turns.apply(-centre) + centre
+
+
 def built_and_reference(
     scene: Scene, pair: tuple[int, int], finals: list[np.ndarray], meet: np.ndarray
 ) -> tuple[list[m3d.Manifold], m3d.Manifold]:
     """The pair's two parts at their final world poses, and the reference tool moved so that
     its joint lies on theirs: the two shapes the IoU compares, and a picture draws.
 
-    The built tool's joint is where the parts' true attach points (their frames' origins) came
-    to lie, averaged; a part that fills no role has no attach point, and the plan's meeting
-    point stands in for it.
+    The built tool's joint is where the parts' true attach points came to lie, averaged; of a
+    symmetric part, the image of its attach point under its symmetries that lies nearest the
+    plan's meeting point (the end the plan meant). A part that fills no role has no attach
+    point, and the plan's meeting point stands in for it.
     """
     table = scene.table
     parts = [
         table.candidates[k].solid.transform(_as34(T)) for k, T in zip(pair, finals, strict=True)
     ]
-    ends = [
-        T[:3, 3] if table.candidates[k].roles else meet for k, T in zip(pair, finals, strict=True)
-    ]
+    ends = []
+    for k, T in zip(pair, finals, strict=True):
+        if not table.candidates[k].roles:
+            ends.append(meet)
+            continue
+        images = apply(T, attach_images(scene.sample.parts[k].symmetry))
+        ends.append(images[np.argmin(np.linalg.norm(images - meet, axis=1))])
     joint_built = np.mean(ends, axis=0)
     joint_ref = apply(scene.tool_world, _joint_of_pair(table, pair)[None])[0]
     ref_T = scene.tool_world.copy()

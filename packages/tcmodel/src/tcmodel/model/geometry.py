@@ -54,6 +54,8 @@ class ObjectGeometry:
     tool_hypotheses: Hypotheses | None = None
     part_poses: Poses | None = None  # the table-frame branch's answers, for its losses
     tool_poses: Poses | None = None
+    # (N, 3) camera-frame attach points, where the branch knows them in 3D (the table frame's)
+    part_xyz: Tensor | None = None
 
 
 def crops(images: Tensor, boxes: list[Tensor], side: float, angles: Tensor | None) -> Tensor:
@@ -278,9 +280,10 @@ class GeometryBranch(nn.Module):
 
 def assemble(
     geometry: ObjectGeometry, pairs: Tensor, owner: Tensor, counts: list[int]
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Per-object outputs -> (attach_uv (P, 2, 2), attach_scale (P, 2, 2), quaternions (P, 2, 4))
-    of the pairs: part m's attach point, and R_tool R_m^T as a unit quaternion."""
+) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+    """Per-object outputs -> (attach_uv (P, 2, 2), attach_scale (P, 2, 2), quaternions (P, 2, 4),
+    attach_xyz (P, 2, 3) or None) of the pairs: part m's attach point, and R_tool R_m^T as a
+    unit quaternion."""
     index = pair_rows(pairs, owner, counts)
     uv = geometry.part_uv[index]
     r = geometry.tool_rotations[owner][:, None] @ geometry.part_rotations[index].transpose(-1, -2)
@@ -290,4 +293,5 @@ def assemble(
         if isinstance(side, Tensor)
         else uv.new_full(uv.shape, side)
     )
-    return uv, scale, matrix_to_quaternion(r)
+    points = None if geometry.part_xyz is None else geometry.part_xyz[index]
+    return uv, scale, matrix_to_quaternion(r), points

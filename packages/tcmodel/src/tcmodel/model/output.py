@@ -27,6 +27,8 @@ class TCOutput:
     attach_uv: Tensor  # (P, 2, 2) pixels (u, v) of the attach point of part i and part j
     attach_scale: Tensor  # (P, 2, 2) RoI width, height of each part: the unit of the regression
     quaternions: Tensor  # (P, 2, 4) unit (x, y, z, w), camera frame
+    # (P, 2, 3) camera-frame attach points, metres, where the geometry branch gives them in 3D
+    attach_xyz: Tensor | None = None
     objects: ObjectGeometry | None = None  # the geometry branch's per-object outputs, if any
     losses: dict[str, Tensor] = field(default_factory=dict)
 
@@ -41,6 +43,8 @@ class TCOutput:
             "attach_uv": self.attach_uv[m].detach().cpu(),
             "quaternions": self.quaternions[m].detach().cpu(),
         }
+        if self.attach_xyz is not None:
+            out["attach_xyz"] = self.attach_xyz[m].detach().cpu()
         if self.part_scores is not None and self.tool_scores is not None:
             out["part_scores"] = self.part_scores[s].detach().cpu()
             out["tool_score"] = self.tool_scores[s].detach().cpu()

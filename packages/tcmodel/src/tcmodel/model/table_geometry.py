@@ -307,6 +307,7 @@ class TableGeometry(nn.Module):
             tool.answer()[0],
             part_poses=parts,
             tool_poses=tool,
+            part_xyz=point,
         )
 
 

@@ -201,8 +201,9 @@ class TCGRCNN(nn.Module):
             part_shape, tool_shape = objects.part_poses.embedding, objects.tool_poses.embedding
             assert part_shape is not None and tool_shape is not None
             logits = logits + self.pair_shape(part_shape, tool_shape, pairs, owner, counts)
+        attach_xyz = None
         if objects is not None:
-            attach_uv, scale, quaternions = assemble(objects, pairs, owner, counts)
+            attach_uv, scale, quaternions, attach_xyz = assemble(objects, pairs, owner, counts)
         else:
             assert out.attach is not None and out.quaternions is not None
             # attach points are regressed in units of each part's RoI, about its box centre
@@ -223,5 +224,6 @@ class TCGRCNN(nn.Module):
             attach_uv=attach_uv,
             attach_scale=scale,
             quaternions=quaternions,
+            attach_xyz=attach_xyz,
             objects=objects,
         )
