@@ -1,0 +1,197 @@
+"""Would a second guess build? The target pair on the labels' boxes, planned and executed once
+for every combination of the geometry branch's top-k (face, end) classes of its two parts, and
+whether a match of the built tool with the reference tool seen in the tool depth picks one
+that builds.
+
+    .venv/bin/python bench/geometry/hypotheses.py --ckpt datasets/checkpoints/default/model.pt \
+        --shards /work/runs/ref3/data/test --limit 200 --k 3 --out hypotheses.json
+
+Per combination: the class's rotation (the branch's heading and tilt for that face and end),
+its attach point in 3D (the close-up's for the top class, the second look's for the others),
+the pair's quaternions R_tool R_k^T, then `make_plan` and `execute` as `tcrobot sim` does. The
+match: each part's seen surface and its shadow on the table (the planner's estimate of its
+volume) turned by the combination's rotations about its attach point, the two joined there,
+and their top-down occupancy above four heights (4 mm to 4.5 cm, 4 mm cells) compared with the
+reference tool's by the best IoU over translations (`cv2.matchTemplate`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+
+import cv2
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+from tcgen import GeneratorConfig
+from tcgen.camera import depth_m
+from tcgen.generate import generate_scene
+from tcgen.shards import ShardReader
+from tcmodel.model.poses import ENDS, axis_angle, compose, yaw_of
+from tcmodel.model.rotations import rot_z
+from tcmodel.model.table import Views
+from tcmodel.model.transform import prepare_depth, scale_boxes, scale_intrinsics
+from tcmodel.predict import load
+from tcrobot.perception import PerceptionError, perceive
+from tcrobot.plan import _columns, make_plan
+from tcrobot.prediction import Prediction, PredictionError, oracle
+from tcrobot.sim import execute
+from tcrobot.trials import tasks_of
+
+CELL = 0.004  # m
+LEVELS = (0.004, 0.012, 0.025, 0.045)  # m above the table
+
+
+def branch_outputs(predictor, sample):
+    """The model on the labels' boxes: the parts' `Poses` and the tool's rotation (3, 3)."""
+    cfg = predictor.cfg
+    tool, scale, tool_table = prepare_depth(
+        depth_m(sample.tool_depth), cfg.input_size, cfg.depth_scale
+    )
+    parts, _, parts_table = prepare_depth(
+        depth_m(sample.parts_depth), cfg.input_size, cfg.depth_scale
+    )
+    K = scale_intrinsics(sample.camera.intrinsics, *scale)[None]
+    views = Views(K, K, torch.tensor([tool_table]).to(K), torch.tensor([parts_table]).to(K))
+    tool_box = torch.tensor(sample.tool.box, dtype=torch.float32).reshape(1, 4)
+    part_boxes = torch.tensor([p.box for p in sample.parts], dtype=torch.float32)
+    given = ([scale_boxes(tool_box, *scale)], [scale_boxes(part_boxes, *scale)])
+    with torch.no_grad():
+        out = predictor.model(tool[None], parts[None], boxes=given, views=views)
+    return out.objects.part_poses, out.objects.tool_rotations[0].double().numpy()
+
+
+def top_classes(poses, n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Part n's k most likely classes: camera-frame rotations (k, 3, 3), attach points (k, 3)
+    and log-probabilities (k,)."""
+    logp = torch.log_softmax(poses.logits[n].flatten(), 0)
+    top = logp.argsort(descending=True)[:k]
+    face, end = top // ENDS, top % ENDS
+    rows = torch.full((len(top),), n)
+    yaw = yaw_of(axis_angle(poses.doubled[rows, face]), end)
+    R = poses.frames[rows] @ compose(face, yaw, poses.tilt[rows, face])
+    local = poses.attach[rows, face, end]
+    if not poses.attach_in_crop:
+        local = (rot_z(yaw) @ local[..., None])[..., 0]
+    points = poses.centres[rows] + (poses.frames[rows] @ (local * poses.side)[..., None])[..., 0]
+    if poses.refined is not None:
+        points[0] = poses.refined[n]
+    return R.double().numpy(), points.double().numpy(), logp[top].double().numpy()
+
+
+def occupancy(points: np.ndarray) -> np.ndarray:
+    """(h, w, levels) top-down occupancy above LEVELS of table-frame points (N, 3)."""
+    lo = points[:, :2].min(0) - 2 * CELL
+    cells = np.floor((points[:, :2] - lo) / CELL).astype(int)
+    w, h = cells.max(0) + 3
+    height = np.zeros((h, w), np.float32)
+    np.maximum.at(height, (cells[:, 1], cells[:, 0]), points[:, 2].astype(np.float32))
+    height = cv2.morphologyEx(height, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+    return np.stack([(height > level).astype(np.float32) for level in LEVELS], -1)
+
+
+def match(built: np.ndarray, reference: np.ndarray) -> float:
+    """Best IoU, over translations, of the built tool's occupancy with the reference's."""
+    built = built - [0.0, 0.0, built[:, 2].min()]  # resting on the table
+    b = occupancy(built)
+    H = 2 * max(b.shape[0], reference.shape[0]) + 4
+    W = 2 * max(b.shape[1], reference.shape[1]) + 4
+    canvas = np.zeros((H, W, len(LEVELS)), np.float32)
+    y0, x0 = (H - reference.shape[0]) // 2, (W - reference.shape[1]) // 2
+    canvas[y0 : y0 + reference.shape[0], x0 : x0 + reference.shape[1]] = reference
+    best = float(cv2.matchTemplate(canvas, b, cv2.TM_CCORR).max())
+    return best / (b.sum() + reference.sum() - best)
+
+
+def combinations(predictor, sample, scene, k: int) -> list[dict] | None:
+    """Every (class of part a, class of part b) of the target: its match, log-probability and
+    whether it builds; None when perception finds no part or no tool in its box."""
+    poses, R_tool = branch_outputs(predictor, sample)
+    position = {p.index: j for j, p in enumerate(sample.parts)}
+    classes = [top_classes(poses, position[i], k) for i in sample.target.parts]
+    base = oracle(sample)
+    try:
+        parts_view = perceive(depth_m(sample.parts_depth), sample.camera)
+        tool_view = perceive(depth_m(sample.tool_depth), sample.camera)
+        tool = tool_view.table_points[tool_view.part_pixels(np.asarray(sample.tool.box, float))]
+        masks = [parts_view.part_pixels(base.boxes[base.pair[m]]) for m in (0, 1)]
+    except PerceptionError:
+        return None
+    reference = occupancy(tool.astype(np.float64))
+    T = parts_view.table_from_camera.astype(np.float64)
+    volumes = [_columns(parts_view.table_points[mask].astype(np.float64)) for mask in masks]
+    out = []
+    for choice in itertools.product(range(k), repeat=2):
+        rotations = [R_tool @ classes[m][0][choice[m]].T for m in (0, 1)]
+        xyz = np.stack([classes[m][1][choice[m]] for m in (0, 1)])
+        built = np.concatenate(
+            [
+                (volumes[m] - (T[:3, :3] @ xyz[m] + T[:3, 3])) @ (T[:3, :3] @ R @ T[:3, :3].T).T
+                for m, R in enumerate(rotations)
+            ]
+        )
+        quaternions = Rotation.from_matrix(np.stack(rotations)).as_quat()
+        uv = sample.camera.project(xyz)
+        prediction = Prediction(base.boxes, base.pair, 1.0, uv, quaternions, attach_xyz=xyz)
+        try:
+            plan = make_plan(prediction, sample.parts_depth, sample.camera)
+            built_ok = bool(execute(scene, plan).success)
+        except (PerceptionError, PredictionError):
+            built_ok = False
+        logp = float(classes[0][2][choice[0]] + classes[1][2][choice[1]])
+        out.append({"classes": choice, "match": float(match(built, reference)), "logp": logp,
+                    "built": built_ok})  # fmt: skip
+    return out
+
+
+def summary(rows: list[dict]) -> dict:
+    """Builds of the top classes, of the best combination, of the best match (+ w log p)."""
+
+    def pick(key) -> int:
+        return sum(max(r["combinations"], key=key)["built"] for r in rows)
+
+    out = {
+        "samples": len(rows),
+        "top_classes": sum(r["combinations"][0]["built"] for r in rows),
+        "any_combination": sum(any(c["built"] for c in r["combinations"]) for r in rows),
+        "best_match": pick(lambda c: c["match"]),
+    }
+    for w in (0.02, 0.05):
+        out[f"best_match_plus_{w}_logp"] = pick(lambda c, w=w: c["match"] + w * c["logp"])
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ckpt", required=True)
+    ap.add_argument("--shards", required=True)
+    ap.add_argument("--limit", type=int, default=200)
+    ap.add_argument("--k", type=int, default=3, help="classes per part")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    predictor = load(a.ckpt)
+    readers: dict[str, ShardReader] = {}
+    rows, start = [], time.perf_counter()
+    for n, (shard, k) in enumerate(tasks_of(a.shards, a.limit), 1):
+        reader = readers.setdefault(shard, ShardReader(shard))
+        sample = reader[k]
+        config = GeneratorConfig.from_dict(reader.metadata["config"])
+        scene = generate_scene(config, sample.job_seed, sample.scene_index)
+        found = combinations(predictor, sample, scene, a.k)
+        if found is not None:
+            rows.append({"shard": shard, "scene_index": k, "combinations": found})
+        if n % 20 == 0:
+            took = time.perf_counter() - start
+            print(f"{n} samples ({took:.0f} s): {json.dumps(summary(rows))}", file=sys.stderr)
+    with open(a.out, "w") as f:
+        json.dump({"ckpt": a.ckpt, "k": a.k, "summary": summary(rows), "rows": rows}, f)
+    print(json.dumps(summary(rows)))
+
+
+if __name__ == "__main__":
+    main()
