@@ -41,20 +41,21 @@ def matrices(quaternions) -> torch.Tensor:
 
 def test_label_perfect_objects_assemble_into_the_pair_labels(samples):
     """Each part's pose and the tool's pose, put through `assemble`, give every labelled pair's
-    attach points and quaternions R_tool R_k^T; and `encode`'s per-object labels are the poses."""
+    attach points (pixels and 3D) and quaternions R_tool R_k^T; and `encode`'s per-object labels
+    are the poses."""
     checked = 0
     for s in samples:
         n = len(s.parts)
+        positions = np.array([p.pose.position for p in s.parts])
         objects = ObjectGeometry(
             part_rotations=matrices([p.pose.orientation for p in s.parts]),
-            part_uv=torch.tensor(
-                s.camera.project(np.array([p.pose.position for p in s.parts])), dtype=torch.float32
-            ),
+            part_uv=torch.tensor(s.camera.project(positions), dtype=torch.float32),
             part_side=1.0,
             tool_rotations=matrices([s.tool.pose.orientation]),
+            part_xyz=torch.tensor(positions, dtype=torch.float32),
         )
         pairs, owner = enumerate_pairs([n], device=torch.device("cpu"))
-        uv, _, q = assemble(objects, pairs, owner, [n])
+        uv, _, q, xyz = assemble(objects, pairs, owner, [n])
         labels = {tuple(p.parts): p for p in s.pairs}
         for k, (i, j) in enumerate(pairs.tolist()):
             label = labels.get((i, j)) or labels[(j, i)]
@@ -66,6 +67,8 @@ def test_label_perfect_objects_assemble_into_the_pair_labels(samples):
             torch.testing.assert_close(q[k] * sign, q_label, atol=1e-4, rtol=0)
             uv_label = torch.tensor(label.attach_uv, dtype=torch.float32)[order]
             torch.testing.assert_close(uv[k], uv_label, atol=1e-3, rtol=0)
+            xyz_label = torch.tensor(label.attach_xyz, dtype=torch.float32)[order]
+            torch.testing.assert_close(xyz[k], xyz_label, atol=1e-5, rtol=0)
             checked += 1
         target = encode(s, (160, 120), 0.05)["target"]
         has = target["obj_valid"].any(-1)
