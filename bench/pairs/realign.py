@@ -1,0 +1,68 @@
+"""Train only the pair's fitness (the pairs' shape term and the fitness head) of a whole model,
+everything else frozen: after its geometry branch was trained on alone and grafted, the shape
+vectors the shape term reads have moved, and the pair choice with them.
+
+    .venv/bin/python bench/pairs/realign.py --ckpt runs/grafted.pt \
+        --train /work/runs/ref3/data/train --steps 1000 --out runs/realigned.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+from tcmodel.checkpoint import TRAINING_RECORD, build_model, read_checkpoint, save_checkpoint
+from tcmodel.data import ShardDataset, collate
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--ckpt", required=True, help="a whole model's checkpoint")
+    p.add_argument("--train", required=True)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--minutes", type=float, default=float("inf"))
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    a = p.parse_args()
+    torch.manual_seed(a.seed)
+    torch.set_num_threads(1)
+    saved = read_checkpoint(a.ckpt)
+    model = build_model(saved)
+    cfg = saved["config"]
+    model.requires_grad_(False)
+    trained = [model.heads, model.pair_shape]
+    for module in trained:
+        module.requires_grad_(True)
+    params = [q for m in trained for q in m.parameters()]
+    opt = torch.optim.AdamW(params, lr=a.lr)
+    data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
+    loader = torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate)
+    model.train()
+    start, step = time.monotonic(), 0
+    for batch in loader:
+        out = model(batch.tool, batch.parts, batch.targets, views=batch.views)
+        loss = out.losses["fitness"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 50 == 0:
+            print(f"step {step} t {time.monotonic() - start:.0f}s fitness {float(loss):.3f}")
+        if step == a.steps or time.monotonic() - start > 60 * a.minutes:
+            break
+    record = {k: saved[k] for k in ("model_config", *TRAINING_RECORD) if k in saved}
+    # kept by `tcmodel export` in model.json beside how the branch was grafted
+    record["grafted"] = {
+        **record.get("grafted", {}),
+        "realigned": f"bench/pairs/realign.py: the fitness head and the pairs' shape term alone, "
+        f"{step} steps of batch {a.batch} at lr {a.lr}, seed {a.seed}, on {a.train}",
+    }
+    save_checkpoint(a.out, {**record, "model": model.state_dict()})
+    print(a.out, step, "steps")
+
+
+if __name__ == "__main__":
+    main()
