@@ -32,7 +32,6 @@ from tcgen.camera import depth_m
 from tcgen.generate import generate_scene
 from tcgen.shards import ShardReader
 from tcmodel.model.poses import ENDS, axis_angle, compose, yaw_of
-from tcmodel.model.rotations import rot_z
 from tcmodel.model.table import Views
 from tcmodel.model.transform import prepare_depth, scale_boxes, scale_intrinsics
 from tcmodel.predict import load
@@ -71,13 +70,11 @@ def top_classes(poses, n: int, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarr
     logp = torch.log_softmax(poses.logits[n].flatten(), 0)
     top = logp.argsort(descending=True)[:k]
     face, end = top // ENDS, top % ENDS
-    rows = torch.full((len(top),), n)
-    yaw = yaw_of(axis_angle(poses.doubled[rows, face]), end)
-    R = poses.frames[rows] @ compose(face, yaw, poses.tilt[rows, face])
-    local = poses.attach[rows, face, end]
-    if not poses.attach_in_crop:
-        local = (rot_z(yaw) @ local[..., None])[..., 0]
-    points = poses.centres[rows] + (poses.frames[rows] @ (local * poses.side)[..., None])[..., 0]
+    each = poses.subset(torch.full((len(top),), n))  # part n once per class
+    rows = torch.arange(len(top))
+    yaw = yaw_of(axis_angle(each.doubled[rows, face]), end)
+    R = each.frames @ compose(face, yaw, each.tilt[rows, face])
+    points = each.points(face, end, yaw)
     if poses.refined is not None:
         points[0] = poses.refined[n]
     return R.double().numpy(), points.double().numpy(), logp[top].double().numpy()
