@@ -50,7 +50,8 @@ def main() -> None:
         opt.step()
         step += 1
         if step % 50 == 0:
-            print(f"step {step} t {time.monotonic() - start:.0f}s fitness {float(loss):.3f}")
+            took = time.monotonic() - start
+            print(f"step {step} t {took:.0f}s fitness {float(loss.detach()):.3f}", flush=True)
         if step == a.steps or time.monotonic() - start > 60 * a.minutes:
             break
     record = {k: saved[k] for k in ("model_config", *TRAINING_RECORD) if k in saved}
