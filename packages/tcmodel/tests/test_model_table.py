@@ -26,7 +26,14 @@ from tcmodel.model.poses import (
     yaw_of,
 )
 from tcmodel.model.rotations import quaternion_to_matrix, rot_z
-from tcmodel.model.table import Tables, box_rays, crop_windows, fit_tables, points, top_down
+from tcmodel.model.table import (
+    Scene,
+    box_rays,
+    crop_windows,
+    fit_tables,
+    points,
+    top_down,
+)
 from tcmodel.model.table_geometry import (
     TableGeometry,
     face_loss,
@@ -101,10 +108,8 @@ def test_the_table_is_found_under_a_tilted_camera():
     assert float(torch.linalg.det(frames)) == pytest.approx(1.0, abs=1e-5)
 
 
-def flat_table(image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, Tables]:
-    table = torch.tensor([0.8])
-    xyz = points(image, K[None], table, 0.05)
-    return xyz, table, fit_tables(xyz)
+def flat_scene(image: torch.Tensor) -> Scene:
+    return Scene.of(points(image, K[None], torch.tensor([0.8]), 0.05))
 
 
 @pytest.mark.parametrize("angle", [0.0, math.pi / 2, 0.7, -2.5])
@@ -118,15 +123,16 @@ def test_a_top_down_crop_is_metric_and_turns_the_scene_back(angle):
     us = slice(round(u0 - 0.02 * px), round(u0 + 0.02 * px))
     vs = slice(round(v0 - 0.01 * px), round(v0 + 0.01 * px))
     image[0, 0, vs, us] = 0.4  # 2 cm tall
-    xyz, _, tables = flat_table(image)
-    heights = tables.heights(xyz) / 0.05
+    view = flat_scene(image)
+    tables = view.tables
     centre = tables.under(
         box_rays(torch.tensor([[118.0, 86.0, 138.0, 106.0]]), K[None]), torch.tensor([0])
     )
     side, size = 0.24, 48
     crop = top_down(
-        xyz, heights, tables, K[None], torch.tensor([0]), centre, torch.tensor([angle]), side, size
-    )[0, 0]
+        view, view.heights / 0.05, K[None], torch.tensor([0]), centre, torch.tensor([angle]),
+        side, size,
+    )[0, 0]  # fmt: skip
     cells = crop > 0.2
     cell_area = (side / size) ** 2
     assert float(cells.sum()) * cell_area == pytest.approx(0.04 * 0.02, rel=0.35)
@@ -170,7 +176,8 @@ def test_a_crop_window_holds_every_pixel_that_lands_in_the_crop(tilt):
     """`top_down` reads only each crop's window of pixels: every pixel whose point lies over the
     crop's turned square is inside it, and the window is smaller than the image."""
     xyz = tilted_scene(tilt)
-    tables = fit_tables(xyz)
+    view = Scene.of(xyz)
+    tables = view.tables
     g = torch.Generator().manual_seed(0)
     n = 12
     pixels = torch.rand(n, 2, generator=g) * torch.tensor([256.0, 192.0])
@@ -179,7 +186,7 @@ def test_a_crop_window_holds_every_pixel_that_lands_in_the_crop(tilt):
     centres = tables.under(rays, owner)
     angles = torch.rand(n, generator=g) * 2 * math.pi
     side = 0.2
-    windows = crop_windows(xyz, tables, K[None], owner, centres, angles, side)
+    windows = crop_windows(view, K[None], owner, centres, angles, side)
     for (v0, v1, u0, u1), centre, angle in zip(windows, centres, angles, strict=True):
         local = (xyz[0] - centre) @ tables.frames[0, :, :2]
         turned = local @ rot_z(-angle)[:2, :2].T
@@ -195,9 +202,8 @@ def test_a_crop_window_holds_every_pixel_that_lands_in_the_crop(tilt):
 def test_top_down_reads_the_same_maps_from_the_windows_as_from_every_pixel(tilt, lift, monkeypatch):
     """Reading only the windows changes no cell, with the crop centres on the table or `lift`
     metres above it."""
-    xyz = tilted_scene(tilt)
-    tables = fit_tables(xyz)
-    heights = tables.heights(xyz)
+    view = Scene.of(tilted_scene(tilt))
+    tables = view.tables
     g = torch.Generator().manual_seed(1)
     n = 8
     pixels = torch.rand(n, 2, generator=g) * torch.tensor([256.0, 192.0])
@@ -205,7 +211,7 @@ def test_top_down_reads_the_same_maps_from_the_windows_as_from_every_pixel(tilt,
     rays = box_rays(torch.cat([pixels, pixels + 1], 1), K.expand(n, 3, 3))
     centres = tables.under(rays, owner) + lift * tables.normal[owner]
     angles = torch.rand(n, generator=g) * 2 * math.pi
-    args = (xyz, heights, tables, K[None], owner, centres, angles, 0.2, 48)
+    args = (view, view.heights, K[None], owner, centres, angles, 0.2, 48)
     windowed = top_down(*args)
     monkeypatch.setattr(table, "crop_windows", lambda *a: [(0, 192, 0, 256)] * n)
     assert torch.equal(windowed, top_down(*args))

@@ -120,16 +120,30 @@ def box_owners(boxes: list[Tensor]) -> Tensor:
 
 @dataclass
 class Scene:
-    """One batch of images back in metres: every pixel's camera-frame point and the table."""
+    """One batch of images back in metres: every pixel's camera-frame point, the table, and
+    each point's place in the table's frame, which every crop of the image reads (so they are
+    computed once per image, not once per crop)."""
 
     xyz: Tensor  # (B, h, w, 3)
     tables: Tables
+    plane: Tensor  # (B, h, w, 2) each point's (x, y) on the table, metres
+    heights: Tensor  # (B, h, w) each point's height above the table, metres
+    lowest: Tensor  # (B,) the image's lowest and highest point above the table
+    highest: Tensor
+
+    @classmethod
+    @torch.no_grad()
+    def of(cls, xyz: Tensor) -> Scene:
+        """(B, h, w, 3) camera-frame points -> their scene, the table fitted to them."""
+        tables = fit_tables(xyz)
+        plane = (xyz - tables.origin[:, None, None]) @ tables.frames[:, None, :, :2]
+        heights = tables.heights(xyz)
+        flat = heights.flatten(1)
+        return cls(xyz, tables, plane, heights, flat.amin(1), flat.amax(1))
 
 
-@torch.no_grad()
 def scene(images: Tensor, K: Tensor, table: Tensor, depth_scale: float) -> Scene:
-    xyz = points(images, K, table, depth_scale)
-    return Scene(xyz, fit_tables(xyz))
+    return Scene.of(points(images, K, table, depth_scale))
 
 
 def scenes(tool: Tensor, parts: Tensor, views: Views, depth_scale: float) -> tuple[Scene, Scene]:
@@ -177,8 +191,7 @@ def project(xyz: Tensor, K: Tensor) -> Tensor:
 
 @torch.no_grad()
 def crop_windows(
-    xyz: Tensor,
-    tables: Tables,
+    view: Scene,
     K: Tensor,
     owner: Tensor,
     centres: Tensor,
@@ -189,14 +202,15 @@ def crop_windows(
 
     A point lands in a crop only if it lies over the crop's square on the table, at a height
     between its image's lowest and highest; that region is a convex box in front of the camera,
-    so every such pixel lies inside the bounds of the box's eight projected corners (`xyz` must
-    be the back-projection through `K`, as `points` makes it). A box reaching behind the camera,
-    or an image with a point that is not finite, gets the whole image."""
+    so every such pixel lies inside the bounds of the box's eight projected corners (the
+    scene's points must be the back-projection through `K`, as `points` makes them). A box
+    reaching behind the camera, or an image with a point that is not finite, gets the whole
+    image."""
+    xyz, tables = view.xyz, view.tables
     h, w = xyz.shape[1:3]
     frames = tables.frames[owner]
-    heights = tables.heights(xyz).flatten(1)
     lift = ((centres - tables.origin[owner]) * tables.normal[owner]).sum(-1)  # 0 on the table
-    low, high = heights.amin(1)[owner] - lift, heights.amax(1)[owner] - lift
+    low, high = view.lowest[owner] - lift, view.highest[owner] - lift
     signs = torch.tensor(
         [[a, b] for a in (-1.0, 1.0) for b in (-1.0, 1.0)], device=xyz.device, dtype=xyz.dtype
     )
@@ -219,9 +233,8 @@ def crop_windows(
 
 @torch.no_grad()
 def top_down(
-    xyz: Tensor,
+    view: Scene,
     heights: Tensor,
-    tables: Tables,
     K: Tensor,
     owner: Tensor,
     centres: Tensor,
@@ -234,14 +247,17 @@ def top_down(
     table's normal: cell (row i, column j) holds the highest point above table offset
     Rz(angle) (x_j, y_i). Every pixel that can reach the crop (`crop_windows`) is dropped into
     its cell; a cell no pixel reached (between sparse pixels) takes its neighbours' highest, then
-    the table's 0. Heights are in the input's units (`heights` as given)."""
-    windows = crop_windows(xyz, tables, K, owner, centres, angles, side)
-    # every point's table-plane (x, y) once per image, then per crop an affine map to its cells
-    plane = (xyz - tables.origin[:, None, None]) @ tables.frames[:, None, :, :2]
-    xs, ys = plane[..., 0], plane[..., 1]
+    the table's 0. Heights are in the caller's units (`heights` (B, h, w), the scene's
+    `heights` scaled)."""
+    tables = view.tables
+    windows = crop_windows(view, K, owner, centres, angles, side)
+    # per crop an affine map of the points' table-plane (x, y) to its cells
+    xs, ys = view.plane[..., 0], view.plane[..., 1]
     centred = ((centres - tables.origin[owner])[:, None] @ tables.frames[owner, :, :2])[:, 0]
-    scale = size / side
-    grid = torch.full((len(owner), size * size), -math.inf, device=xyz.device, dtype=xyz.dtype)
+    scale, cells = size / side, size * size
+    # one cell more than the map's: the points that fall outside it are dropped there, which
+    # costs less than selecting the inside ones (a boolean index is two passes and a copy)
+    grid = torch.full((len(owner), cells + 1), -math.inf, device=xs.device, dtype=xs.dtype)
     for k, (o, (v0, v1, u0, u1), angle, (cx, cy)) in enumerate(
         zip(owner.tolist(), windows, angles.tolist(), centred.tolist(), strict=True)
     ):
@@ -250,9 +266,9 @@ def top_down(
         col = (x * c + y * s).add_(size / 2).floor_()  # the offset turned by -angle
         row = (y * c - x * s).add_(size / 2).floor_()
         inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
-        cell = (row[inside] * size + col[inside]).long()
-        grid[k].scatter_reduce_(0, cell, heights[o, v0:v1, u0:u1][inside], "amax")
-    grid = grid.view(-1, 1, size, size)
+        cell = torch.where(inside, row * size + col, cells).long()
+        grid[k].scatter_reduce_(0, cell.flatten(), heights[o, v0:v1, u0:u1].flatten(), "amax")
+    grid = grid[:, :cells].reshape(-1, 1, size, size)
     filled = F.max_pool2d(grid, 3, 1, 1)
     grid = torch.where(grid.isinf(), filled, grid)
     return torch.where(grid.isinf(), torch.zeros_like(grid), grid)

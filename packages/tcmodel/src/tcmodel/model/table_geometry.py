@@ -164,22 +164,22 @@ class TableGeometry(nn.Module):
         attach: bool,
         points: AttachMaps | None = None,
     ) -> Poses:
-        xyz, tables = view.xyz, view.tables
-        heights = tables.heights(xyz) / self.depth_scale
+        tables = view.tables
+        heights = view.heights / self.depth_scale
         owner = box_owners(boxes)
         centres = tables.under(box_rays(torch.cat(boxes), K[owner]), owner)
-        angles = torch.zeros(len(owner), device=xyz.device, dtype=xyz.dtype)
+        angles = torch.zeros(len(owner), device=heights.device, dtype=heights.dtype)
         if self.training:
             angles = torch.rand_like(angles) * (2 * math.pi)
         # a first look finds the heading modulo a half turn; the second reads a crop turned onto
         # it, so that face and end are told apart on a part lying along the crop's x axis
         axis, *_ = self.look(
-            top_down(xyz, heights, tables, K, owner, centres, angles, side, CROP), nets[0]
+            top_down(view, heights, K, owner, centres, angles, side, CROP), nets[0]
         )
         turned = angles + axis_angle(axis.detach())
         if self.training:  # the first look is a few degrees off: the second learns to correct it
             turned = turned + torch.randn_like(turned) * AXIS_NOISE
-        maps = top_down(xyz, heights, tables, K, owner, centres, turned, side, self.cells)
+        maps = top_down(view, heights, K, owner, centres, turned, side, self.cells)
         out, embedding, levels = self.look(maps, nets[1])
         n = len(out)
         pose = sum(WIDTHS.values())
@@ -221,9 +221,7 @@ class TableGeometry(nn.Module):
             angles = turned + yaw
             if self.training:
                 angles = angles + torch.randn_like(angles) * AXIS_NOISE
-        maps = top_down(
-            view.xyz, heights, view.tables, K, owner, poses.centres, angles, poses.side, CROP
-        )
+        maps = top_down(view, heights, K, owner, poses.centres, angles, poses.side, CROP)
         assert self.part_face is not None
         faces, *_ = self.look(maps, self.part_face)
         return dataclasses.replace(poses, faces=faces, face_yaw=yaw)
@@ -247,9 +245,7 @@ class TableGeometry(nn.Module):
                 shift = torch.randn(len(owner), 2, 1, device=point.device, dtype=point.dtype)
                 centres = centres + (tables.frames[owner][..., :2] @ shift)[..., 0] * REFINE_NOISE
                 angles = angles + torch.randn_like(angles) * AXIS_NOISE
-        maps = top_down(
-            view.xyz, heights, tables, K, owner, centres, angles, self.refine_side, CROP
-        )
+        maps = top_down(view, heights, K, owner, centres, angles, self.refine_side, CROP)
         assert self.part_refine is not None
         local, *_ = self.look(maps, self.part_refine)
         frames = tables.frames[owner] @ rot_z(angles)
