@@ -101,7 +101,7 @@ class Predictor:
         self.cfg = cfg
         self.device = torch.device(device)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict(
         self,
         tool_depth: np.ndarray,
