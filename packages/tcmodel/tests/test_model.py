@@ -117,6 +117,22 @@ def test_fpn_levels_and_their_anchors(preset):
     assert model.rois.spatial_scale == 1 / 8  # the pair branch reads the stride-8 level
 
 
+@pytest.mark.parametrize("size", [(96, 128), (90, 122)])
+def test_the_pyramids_top_down_pass_is_torchvisions(size):
+    """`Pyramid.forward` runs the FPN's blocks itself to bring maps up faster where they double
+    (96 x 128) and by `F.interpolate` where they do not (90 x 122, strides 4, 8, 16 of odd
+    sizes): the maps are torchvision's `FeaturePyramidNetwork.forward`'s to the bit."""
+    cfg = model_config("tc-grcnn-sr", "tiny")
+    model = TCGRCNN(cfg).eval()
+    torch.manual_seed(0)
+    levels = model.trunk(torch.rand(2, 1, *size))
+    with torch.no_grad():
+        ours = model.pyramid(levels)
+        theirs = model.pyramid.fpn(dict(zip(ours, levels, strict=True)))
+    assert list(ours) == list(theirs) == ["0", "1", "2"]
+    assert all(torch.equal(ours[k], theirs[k]) for k in ours)
+
+
 def test_a_config_from_before_the_fpn_builds_the_single_level_model():
     """Checkpoints without `features` (the shipped one) are single-level: layer3 for all, and
     one set of detection heads for both images."""
