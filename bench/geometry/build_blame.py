@@ -31,9 +31,8 @@ import numpy as np
 from tcgen import GeneratorConfig
 from tcgen.generate import generate_scene
 from tcgen.shards import ShardReader
-from tcmodel.metrics import match_pair
+from tcmodel.metrics import nearest_label
 from tcmodel.predict import load
-from tcmodel.symmetry import PartLabel, Symmetry
 from tcrobot.perception import PerceptionError
 from tcrobot.plan import make_plan
 from tcrobot.prediction import Prediction, PredictionError, oracle
@@ -72,24 +71,8 @@ def nearest_equivalent(sample, q: np.ndarray) -> tuple[np.ndarray, ...]:
     """The labels' (2, 4) quaternions, (2, 2) attach pixels, (2, 3) attach points and (2,)
     rotation errors (degrees) of the equivalent nearest the rotations `q`, in the order of the
     label's parts."""
-    target = sample.target
     parts = {p.index: p for p in sample.parts}
-    labels = [
-        PartLabel(
-            np.asarray(target.quaternions[m], dtype=np.float64),
-            np.asarray(target.attach_xyz[m], dtype=np.float64),
-            np.asarray(parts[i].pose.position, dtype=np.float64),
-            np.asarray(parts[i].pose.orientation, dtype=np.float64),
-            Symmetry.parse(parts[i].symmetry),
-        )
-        for m, i in enumerate(target.parts)
-    ]
-    tool_symmetry = Symmetry.parse(sample.tool.symmetry)
-    match = match_pair(q, labels, sample.tool.pose.orientation, tool_symmetry)
-    moved = sample.camera.project(match.points) - sample.camera.project(
-        np.stack([lab.point for lab in labels])
-    )
-    uv = np.asarray(target.attach_uv, dtype=np.float64) + moved
+    match, uv = nearest_label(sample, [parts[i] for i in sample.target.parts], [0, 1], q)
     return match.quaternions, uv, match.points, match.rot_deg
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from tcgen import Sample
 
-from .symmetry import PartLabel, Symmetry, match_pair, match_part
+from .symmetry import PairMatch, PartLabel, Symmetry, match_pair, match_part
 
 THRESHOLDS = (0.5, 0.7, 0.9)
 IOU_MATCH = 0.5
@@ -191,7 +191,8 @@ def score_sample(pred: Prediction, sample: Sample) -> SampleScore:
         q_gt = np.asarray(target.quaternions, dtype=np.float64)[order]
         out.rqe = float(np.mean([sign_aligned_abs_error(q[m], q_gt[m]) for m in range(2)]))
         # APE and rotation error against the equivalent label nearest the predicted rotations
-        uv_gt, out.rot_parts = nearest_label(sample, [sample.parts[ma], sample.parts[mb]], order, q)
+        match, uv_gt = nearest_label(sample, [sample.parts[ma], sample.parts[mb]], order, q)
+        out.rot_parts = [float(r) for r in match.rot_deg]
         uv = np.asarray(pred.attach_uv[k], dtype=np.float64)
         out.ape_abs = float(np.abs(uv - uv_gt).mean())
         out.ape_euclid = float(np.linalg.norm(uv - uv_gt, axis=1).mean())
@@ -202,11 +203,11 @@ def score_sample(pred: Prediction, sample: Sample) -> SampleScore:
 
 def nearest_label(
     sample: Sample, parts: Sequence[Any], order: Sequence[int], q: np.ndarray
-) -> tuple[np.ndarray, list[float]]:
-    """The target's attach points (2, 2) in pixels and each part's rotation error in degrees,
-    against the label equivalent under the parts' and the tool's symmetries that is nearest the
-    predicted quaternions `q` (2, 4); `parts` are the predicted pair's labelled parts, `order`
-    the target label's entry for each."""
+) -> tuple[PairMatch, np.ndarray]:
+    """The target's label equivalent under the parts' and the tool's symmetries that is nearest
+    the predicted quaternions `q` (2, 4) (each part's rotation error, its attach point and
+    quaternion), and its attach points (2, 2) in pixels; `parts` are the predicted pair's
+    labelled parts, `order` the target label's entry for each."""
     target = sample.target
     labels = [
         PartLabel(
@@ -225,7 +226,7 @@ def nearest_label(
     moved = sample.camera.project(match.points) - sample.camera.project(
         np.stack([lab.point for lab in labels])
     )
-    return uv + moved, [float(r) for r in match.rot_deg]
+    return match, uv + moved
 
 
 def summarise(scores: Sequence[SampleScore]) -> dict[str, Any]:
