@@ -32,8 +32,6 @@ from tcgen.camera import depth_m
 from tcgen.generate import generate_scene
 from tcgen.shards import ShardReader
 from tcmodel.model.poses import ENDS, axis_angle, compose, yaw_of
-from tcmodel.model.table import Views
-from tcmodel.model.transform import prepare_depth, scale_boxes, scale_intrinsics
 from tcmodel.predict import load
 from tcrobot.perception import PerceptionError, perceive
 from tcrobot.plan import _columns, make_plan
@@ -47,20 +45,8 @@ LEVELS = (0.004, 0.012, 0.025, 0.045)  # m above the table
 
 def branch_outputs(predictor, sample):
     """The model on the labels' boxes: the parts' `Poses` and the tool's rotation (3, 3)."""
-    cfg = predictor.cfg
-    tool, scale, tool_table = prepare_depth(
-        depth_m(sample.tool_depth), cfg.input_size, cfg.depth_scale
-    )
-    parts, _, parts_table = prepare_depth(
-        depth_m(sample.parts_depth), cfg.input_size, cfg.depth_scale
-    )
-    K = scale_intrinsics(sample.camera.intrinsics, *scale)[None]
-    views = Views(K, K, torch.tensor([tool_table]).to(K), torch.tensor([parts_table]).to(K))
-    tool_box = torch.tensor(sample.tool.box, dtype=torch.float32).reshape(1, 4)
-    part_boxes = torch.tensor([p.box for p in sample.parts], dtype=torch.float32)
-    given = ([scale_boxes(tool_box, *scale)], [scale_boxes(part_boxes, *scale)])
-    with torch.no_grad():
-        out = predictor.model(tool[None], parts[None], boxes=given, views=views)
+    boxes = (sample.tool.box, [p.box for p in sample.parts])
+    out, _ = predictor.outputs(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
     return out.objects.part_poses, out.objects.tool_rotations[0].double().numpy()
 
 

@@ -321,6 +321,22 @@ def test_predicted_attach_points_in_3d_are_the_branch_s_own(trained_ckpt, sample
     assert np.allclose(listed["attach_xyz"], p.attach_xyz[k], atol=1e-5)
 
 
+def test_outputs_are_the_model_s_own_on_the_boxes_given(trained_ckpt, samples):
+    """`Predictor.outputs` is `predict`'s forward before the mapping back: one object's geometry
+    per box given (the labels' boxes here), at the input size, from which `predict`'s pairs
+    come."""
+    s = samples[1]
+    boxes = (s.tool.box, [p.box for p in s.parts])
+    predictor = tcmodel.load(trained_ckpt)
+    out, (sx, sy) = predictor.outputs(s.tool_depth, s.parts_depth, s.camera, boxes)
+    w, h = predictor.cfg.input_size
+    assert (sx, sy) == (w / s.camera.width, h / s.camera.height)
+    assert out.objects.part_rotations.shape == (len(s.parts), 3, 3)
+    p = predictor.predict(s.tool_depth, s.parts_depth, s.camera, boxes).prediction
+    assert np.allclose(p.part_boxes, np.array([q.box for q in s.parts]), atol=1e-3)
+    assert np.array_equal(p.pairs, out.sample(0)["pairs"].numpy())
+
+
 def _interrupted_job(directory, listed_shards: int, n: int):
     """A job directory as a killed `tcgen shard` leaves it: some shards, a manifest saying
     `complete: false`."""

@@ -19,6 +19,7 @@ from tcgen.camera import depth_m
 from .checkpoint import build_model, read_checkpoint
 from .config import ModelConfig
 from .metrics import Prediction
+from .model.output import TCOutput
 from .model.table import Views
 from .model.transform import prepare_depth, scale_boxes, scale_intrinsics
 
@@ -91,6 +92,14 @@ class Result:
         }
 
 
+def as_camera(camera: Camera | dict | None) -> Camera | None:
+    """A `tcgen.Camera`, or the `/camera` dict of a sample made into one."""
+    if isinstance(camera, dict):
+        pose = camera.get("pose_world") or {"position": [0, 0, 0], "orientation": [0, 0, 0, 1]}
+        return Camera(camera["width"], camera["height"], list(camera["K"]), Pose(**pose))
+    return camera
+
+
 class Predictor:
     """A trained model and its config, ready to predict on depth maps of any size."""
 
@@ -101,7 +110,6 @@ class Predictor:
         self.cfg = cfg
         self.device = torch.device(device)
 
-    @torch.inference_mode()
     def predict(
         self,
         tool_depth: np.ndarray,
@@ -113,12 +121,28 @@ class Predictor:
         camera (a `tcgen.Camera` or the `/camera` dict of a sample), attach points also come as
         camera-frame points. `boxes` (the tool's box, the parts' boxes, in the depth maps'
         pixels) replace the detections: the pairs are those boxes' pairs, in their order."""
-        if isinstance(camera, dict):
-            pose = camera.get("pose_world") or {"position": [0, 0, 0], "orientation": [0, 0, 0, 1]}
-            camera = Camera(camera["width"], camera["height"], list(camera["K"]), Pose(**pose))
-        tool_d, parts_d = depth_m(tool_depth), depth_m(parts_depth)
-        tool, scale, tool_table = prepare_depth(tool_d, self.cfg.input_size, self.cfg.depth_scale)
-        parts, _, parts_table = prepare_depth(parts_d, self.cfg.input_size, self.cfg.depth_scale)
+        camera = as_camera(camera)
+        out, scale = self.outputs(tool_depth, parts_depth, camera, boxes)
+        return Result(to_native(out.sample(0), scale), depth_m(parts_depth), camera)
+
+    @torch.inference_mode()
+    def outputs(
+        self,
+        tool_depth: np.ndarray,
+        parts_depth: np.ndarray,
+        camera: Camera | dict | None = None,
+        boxes: tuple[Sequence[float], Sequence[Sequence[float]]] | None = None,
+    ) -> tuple[TCOutput, tuple[float, float]]:
+        """`predict`'s forward, before the mapping back: the model's own output (at the input
+        size, the per-object geometry included) and (sx, sy), which multiply the depth maps'
+        pixel coordinates into the input's."""
+        camera = as_camera(camera)
+        tool, scale, tool_table = prepare_depth(
+            depth_m(tool_depth), self.cfg.input_size, self.cfg.depth_scale
+        )
+        parts, _, parts_table = prepare_depth(
+            depth_m(parts_depth), self.cfg.input_size, self.cfg.depth_scale
+        )
         views = None
         if camera is not None:
             K = scale_intrinsics(camera.intrinsics, *scale)[None].to(self.device)
@@ -136,7 +160,7 @@ class Predictor:
         out = self.model(
             tool[None].to(self.device), parts[None].to(self.device), boxes=given, views=views
         )
-        return Result(to_native(out.sample(0), scale), parts_d, camera)
+        return out, scale
 
     def predict_sample(self, sample: Sample, gt_boxes: bool = False) -> Result:
         """The prediction on one sample; `gt_boxes` on its labelled boxes, not detected ones."""
