@@ -34,7 +34,7 @@ from tcgen.shards import ShardReader
 from tcmodel.model.poses import ENDS, axis_angle, compose, yaw_of
 from tcmodel.predict import load
 from tcrobot.perception import PerceptionError, perceive
-from tcrobot.plan import _columns, make_plan
+from tcrobot.plan import make_plan, seen_volume
 from tcrobot.prediction import Prediction, PredictionError, oracle
 from tcrobot.sim import execute
 from tcrobot.trials import tasks_of
@@ -106,7 +106,7 @@ def combinations(predictor, sample, scene, k: int) -> list[dict] | None:
         return None
     reference = occupancy(tool.astype(np.float64))
     T = parts_view.table_from_camera.astype(np.float64)
-    volumes = [_columns(parts_view.table_points[mask].astype(np.float64)) for mask in masks]
+    volumes = [seen_volume(parts_view.table_points[mask].astype(np.float64)) for mask in masks]
     out = []
     for choice in itertools.product(range(k), repeat=2):
         rotations = [R_tool @ classes[m][0][choice[m]].T for m in (0, 1)]

@@ -203,7 +203,7 @@ def _perceive_part(
     return part, mask
 
 
-def _columns(points: np.ndarray) -> np.ndarray:
+def seen_volume(points: np.ndarray) -> np.ndarray:
     """The seen surface and its shadow on the table: a part's volume as the camera knows it."""
     if len(points) > MAX_POINTS:
         points = points[np.linspace(0, len(points) - 1, MAX_POINTS).astype(int)]
@@ -313,7 +313,7 @@ def make_plan(
     )
     built = np.concatenate(
         [
-            (_columns(p.points) - p.attach) @ R.T
+            (seen_volume(p.points) - p.attach) @ R.T
             for p, R in zip((first, second), rotations, strict=True)
         ]
     )
@@ -331,7 +331,7 @@ def make_plan(
         motion[:3, :3] = R
         motion[:3, 3] = meet - R @ p.attach
         pick = p.grasp.pose()
-        placed = (_columns(p.points) - p.attach) @ R.T + meet
+        placed = (seen_volume(p.points) - p.attach) @ R.T + meet
         planned.append(
             PlannedPart(
                 index=p.index,
