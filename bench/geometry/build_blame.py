@@ -14,7 +14,11 @@ model did not choose. The ways:
 - `labels' attach`: the model's rotations, the labels' attach pixels;
 - `labels' pixels`: both from the labels, the 3D attach points estimated from the pixels as
   for a model (what the planner's estimate costs);
-- `oracle`: `tcrobot sim --oracle`, the labels with their 3D attach points.
+- `oracle`: `tcrobot sim --oracle`, the labels with their 3D attach points;
+- `labels' tool rotation` and `labels' part rotations`, each with the model's 3D attach
+  points: a pair's rotation is R_tool R_k^T (the tool's rotation in the camera frame, the
+  part's), so these swap only one side of it for the label's (the equivalent under the tool's
+  or the part's own turns nearest the model's), which tells the tool's errors from the parts'.
 
 Pair choice and detection are out of it: each way plans the target pair on the labels' boxes.
 """
@@ -28,11 +32,13 @@ import time
 from collections import Counter
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from tcgen import GeneratorConfig
 from tcgen.generate import generate_scene
 from tcgen.shards import ShardReader
 from tcmodel.metrics import nearest_label
 from tcmodel.predict import load
+from tcmodel.symmetry import METRIC_AXIS_STEPS, Symmetry
 from tcrobot.perception import PerceptionError
 from tcrobot.plan import make_plan
 from tcrobot.prediction import Prediction, PredictionError, oracle
@@ -49,6 +55,8 @@ WAYS = (
     "labels' own pixels",
     "labels' equivalent in 3D",
     "oracle",
+    "labels' tool rotation",
+    "labels' part rotations",
 )
 
 
@@ -74,6 +82,40 @@ def nearest_equivalent(sample, q: np.ndarray) -> tuple[np.ndarray, ...]:
     parts = {p.index: p for p in sample.parts}
     match, uv = nearest_label(sample, [parts[i] for i in sample.target.parts], [0, 1], q)
     return match.quaternions, uv, match.points, match.rot_deg
+
+
+def nearest_turn(orientation, symmetry: Symmetry | None, seen: np.ndarray) -> np.ndarray:
+    """(3, 3): the object's labelled rotation under its own turns nearest the rotation `seen`."""
+    label = Rotation.from_quat(orientation)
+    turns = label if symmetry is None else label * symmetry.rotations(METRIC_AXIS_STEPS)
+    miss = (Rotation.from_matrix(seen).inv() * turns).magnitude()
+    return np.atleast_3d(turns.as_matrix()).reshape(-1, 3, 3)[int(np.argmin(miss))]
+
+
+def one_side(predictor, sample) -> dict[str, np.ndarray]:
+    """The target pair's (2, 4) quaternions with the labels' tool rotation and the model's
+    parts', and the other way round, in the order of the label's parts."""
+    boxes = (sample.tool.box, [p.box for p in sample.parts])
+    out, _ = predictor.outputs(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
+    tool = out.objects.tool_rotations[0].double().numpy()
+    position = {p.index: k for k, p in enumerate(sample.parts)}
+    parts = [position[i] for i in sample.target.parts]
+    seen = [out.objects.part_rotations[k].double().numpy() for k in parts]
+    tool_label = nearest_turn(
+        sample.tool.pose.orientation, Symmetry.parse(sample.tool.symmetry), tool
+    )
+    part_labels = [
+        nearest_turn(sample.parts[k].pose.orientation, Symmetry.parse(sample.parts[k].symmetry), r)
+        for k, r in zip(parts, seen, strict=True)
+    ]
+
+    def quaternions(t: np.ndarray, rs: list[np.ndarray]) -> np.ndarray:
+        return Rotation.from_matrix(np.stack([t @ r.T for r in rs])).as_quat()
+
+    return {
+        "labels' tool rotation": quaternions(tool_label, seen),
+        "labels' part rotations": quaternions(tool, part_labels),
+    }
 
 
 def ways(sample, model: tuple, label: tuple) -> dict[str, Prediction]:
@@ -141,7 +183,13 @@ def main() -> None:
             miss = np.linalg.norm(model[2] - xyz_label, axis=1)
             row["attach_mm"] = [round(1000 * float(d), 1) for d in miss]
         label = (q_label, uv_label, xyz_label)
-        for name, prediction in ways(scene.sample, model, label).items():
+        predictions = ways(scene.sample, model, label)
+        base = predictions["oracle"]
+        for name, q in one_side(predictor, sample).items():
+            predictions[name] = Prediction(
+                base.boxes, base.pair, 1.0, model[1], q, attach_xyz=model[2], tool_box=base.tool_box
+            )
+        for name, prediction in predictions.items():
             success, iou, reason = trial(scene, prediction)
             row[name] = {"success": success, "iou": round(iou, 4), "reason": reason}
         rows.append(row)
