@@ -121,16 +121,24 @@ def test_fpn_levels_and_their_anchors(preset):
 def test_the_pyramids_top_down_pass_is_torchvisions(size):
     """`Pyramid.forward` runs the FPN's blocks itself to bring maps up faster where they double
     (96 x 128) and by `F.interpolate` where they do not (90 x 122, strides 4, 8, 16 of odd
-    sizes): the maps are torchvision's `FeaturePyramidNetwork.forward`'s to the bit."""
+    sizes): the maps are torchvision's `FeaturePyramidNetwork.forward`'s to the bit, and so are
+    the gradients in training, which keeps torchvision's resize."""
     cfg = model_config("tc-grcnn-sr", "tiny")
     model = TCGRCNN(cfg).eval()
     torch.manual_seed(0)
-    levels = model.trunk(torch.rand(2, 1, *size))
+    levels = [v.detach().requires_grad_() for v in model.trunk(torch.rand(2, 1, *size))]
     with torch.no_grad():
         ours = model.pyramid(levels)
         theirs = model.pyramid.fpn(dict(zip(ours, levels, strict=True)))
     assert list(ours) == list(theirs) == ["0", "1", "2"]
     assert all(torch.equal(ours[k], theirs[k]) for k in ours)
+
+    def gradients(maps):
+        return torch.autograd.grad(sum((v * v).sum() for v in maps.values()), levels)
+
+    trained = gradients(model.pyramid(levels))
+    reference = gradients(model.pyramid.fpn(dict(zip(ours, levels, strict=True))))
+    assert all(torch.equal(a, b) for a, b in zip(trained, reference, strict=True))
 
 
 def test_a_config_from_before_the_fpn_builds_the_single_level_model():

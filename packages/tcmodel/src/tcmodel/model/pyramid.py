@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.ops import FeaturePyramidNetwork
@@ -58,10 +59,13 @@ class Pyramid(nn.Module):
 
 
 def upsample(x: Tensor, size: tuple[int, ...]) -> Tensor:
-    """Nearest-neighbour resize of (B, C, h, w) maps to `size`: where it is exactly twice the
-    size, each cell repeated 2 x 2, the same values as `F.interpolate(mode="nearest")` at a third
-    of its time on a CPU (2.4 against 0.8 ms for the small preset's stride-8 maps)."""
+    """Nearest-neighbour resize of (B, C, h, w) maps to `size`. Without a gradient to track (a
+    prediction) and where it is exactly twice the size, each cell repeated 2 x 2: the same values
+    as `F.interpolate(mode="nearest")` at a third of its time on a CPU (2.4 against 0.8 ms for
+    the small preset's stride-8 maps). Training keeps `F.interpolate`: the repeat's backward sums
+    the gradients in another order (2e-7 of their largest apart), and a run would no longer be
+    the bytes it was."""
     b, c, h, w = x.shape
-    if tuple(size) == (2 * h, 2 * w):
+    if not torch.is_grad_enabled() and tuple(size) == (2 * h, 2 * w):
         return x[:, :, :, None, :, None].expand(b, c, h, 2, w, 2).reshape(b, c, 2 * h, 2 * w)
     return F.interpolate(x, size=size, mode="nearest")
