@@ -1,6 +1,6 @@
 """Train the geometry branch alone on ground-truth boxes (no trunk, no detector) and report each
-part's rotation error (symmetry-forgiving) and attach-point error on held-out samples: the
-quick stage before training the whole model.
+part's rotation error (symmetry-forgiving), attach-point error and each tool's rotation error on
+held-out samples: the quick stage before training the whole model.
 
     .venv/bin/python bench/geometry/branch_alone.py --train /work/runs/geo/train \
         --test /work/runs/geo/test --steps 800 [--minutes M] [--geometry table|crop]
@@ -66,6 +66,15 @@ def errors(out, x):
     ).remainder(180)
     heading = torch.minimum(heading, 180 - heading)
     return deg[rows, best], px, centre, heading
+
+
+def tool_errors(out, x):
+    """Per sample: the tool's least rotation error in degrees over its turns."""
+    labels = quaternion_to_matrix(x["turns"]) @ quaternion_to_matrix(x["tool_q"])[:, None]
+    r = out.tool_rotations[:, None]
+    cos = ((r.transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~x["turns_valid"], 999)
+    return deg.min(-1).values
 
 
 def start_from(branch: torch.nn.Module, path: str) -> None:
@@ -172,7 +181,7 @@ def main() -> None:
     minutes = (time.monotonic() - start) / 60
     branch.eval()
     test = ShardDataset(a.test, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
-    degs, pxs, centres, headings = [], [], [], []
+    degs, pxs, centres, headings, tools = [], [], [], [], []
     with torch.no_grad():
         for batch in itertools.islice(
             torch.utils.data.DataLoader(test, batch_size=8, collate_fn=collate),
@@ -185,6 +194,7 @@ def main() -> None:
                 [t["part_boxes"] for t in batch.targets],
             )
             d, px, c, h = errors(out, x)
+            tools.append(tool_errors(out, x))
             headings.append(h)
             degs.append(d)
             pxs.append(px * 320 / cfg.input_size[0])
@@ -192,6 +202,7 @@ def main() -> None:
     d, px = torch.cat(degs).numpy(), torch.cat(pxs).numpy()
     centre = torch.cat(centres).numpy()
     heading = torch.cat(headings).numpy()
+    tool = torch.cat(tools).numpy()
     print(
         json.dumps(
             {
@@ -204,6 +215,10 @@ def main() -> None:
                 "attach_px_320_median": float(np.median(px)),
                 "box_centre_px_320_mean": float(centre.mean()),
                 "heading_deg_median": float(np.median(heading)),
+                "tools": len(tool),
+                "tool_rot_deg_median": float(np.median(tool)),
+                "tool_rot_acc_30": float((tool <= 30).mean()),
+                "tool_rot_acc_10": float((tool <= 10).mean()),
             }
         )
     )
