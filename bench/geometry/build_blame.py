@@ -33,8 +33,6 @@ from collections import Counter
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from tcgen import GeneratorConfig
-from tcgen.generate import generate_scene
 from tcgen.shards import ShardReader
 from tcmodel.metrics import nearest_label
 from tcmodel.predict import load
@@ -43,7 +41,7 @@ from tcrobot.perception import PerceptionError
 from tcrobot.plan import make_plan
 from tcrobot.prediction import Prediction, PredictionError, oracle
 from tcrobot.sim import execute
-from tcrobot.trials import tasks_of
+from tcrobot.trials import rebuilt_scene, tasks_of
 
 WAYS = (
     "model",
@@ -168,8 +166,7 @@ def main() -> None:
     for n, (shard, k) in enumerate(tasks, 1):
         reader = readers.setdefault(shard, ShardReader(shard))
         sample = reader[k]
-        config = GeneratorConfig.from_dict(reader.metadata["config"])
-        scene = generate_scene(config, sample.job_seed, sample.scene_index)
+        scene = rebuilt_scene(reader, sample)
         model = target_geometry(predictor.predict_sample(sample, gt_boxes=True), sample)
         q_label, uv_label, xyz_label, rot = nearest_equivalent(sample, model[0])
         row = {

@@ -27,9 +27,7 @@ import cv2
 import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
-from tcgen import GeneratorConfig
 from tcgen.camera import depth_m
-from tcgen.generate import generate_scene
 from tcgen.shards import ShardReader
 from tcmodel.model.poses import ENDS, axis_angle, compose, yaw_of
 from tcmodel.predict import load
@@ -37,7 +35,7 @@ from tcrobot.perception import PerceptionError, perceive
 from tcrobot.plan import make_plan, seen_volume
 from tcrobot.prediction import Prediction, PredictionError, oracle
 from tcrobot.sim import execute
-from tcrobot.trials import tasks_of
+from tcrobot.trials import rebuilt_scene, tasks_of
 
 CELL = 0.004  # m
 LEVELS = (0.004, 0.012, 0.025, 0.045)  # m above the table
@@ -163,8 +161,7 @@ def main() -> None:
     for n, (shard, k) in enumerate(tasks_of(a.shards, a.limit), 1):
         reader = readers.setdefault(shard, ShardReader(shard))
         sample = reader[k]
-        config = GeneratorConfig.from_dict(reader.metadata["config"])
-        scene = generate_scene(config, sample.job_seed, sample.scene_index)
+        scene = rebuilt_scene(reader, sample)
         found = combinations(predictor, sample, scene, a.k)
         if found is not None:
             rows.append({"shard": shard, "scene_index": k, "combinations": found})

@@ -34,6 +34,23 @@ ORACLE = "oracle"
 PART_COUNTS = ("3", "4", "5", "6")
 
 
+class RebuildError(Exception):
+    """tcgen's rebuild of a shard's scene is not the scene the shard's sample was made from."""
+
+
+def rebuilt_scene(reader: ShardReader, sample: Sample) -> Scene:
+    """A shard sample's scene made again by tcgen from the shard's config, seed and scene index
+    (the simulator needs the bodies, which a shard does not hold); a rebuild whose labels are
+    not the sample's (the shard came from another generator version) raises RebuildError."""
+    config = GeneratorConfig.from_dict(reader.metadata["config"])
+    scene = generate_scene(config, sample.job_seed, sample.scene_index)
+    if scene.sample.labels() != sample.labels():
+        raise RebuildError(
+            "tcgen's rebuild differs from the shard's sample (another generator version?)"
+        )
+    return scene
+
+
 class _Worker:
     """Per-process state: open shards, their configs, loaded models."""
 
@@ -70,8 +87,6 @@ class _Worker:
     def run(self, shard: str, scene_index: int) -> list[dict[str, Any]]:
         reader = self.reader(shard)
         sample = reader[scene_index]
-        config = GeneratorConfig.from_dict(reader.metadata["config"])
-        scene = generate_scene(config, sample.job_seed, sample.scene_index)
         base = {
             "shard": shard,
             "scene_index": scene_index,
@@ -79,9 +94,10 @@ class _Worker:
             "target": sample.target.parts,
             "target_fitness": sample.target.fitness,
         }
-        if scene.sample.labels() != sample.labels():
-            error = "tcgen's rebuild differs from the shard's sample (another generator version?)"
-            return [{**base, "source": s, "error": error} for s in self.sources]
+        try:
+            scene = rebuilt_scene(reader, sample)
+        except RebuildError as e:
+            return [{**base, "source": s, "error": str(e)} for s in self.sources]
         return [self._trial(base, scene, source) for source in self.sources]
 
     def _trial(self, base: dict[str, Any], scene, source: str) -> dict[str, Any]:
