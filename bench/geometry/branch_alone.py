@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import time
 
 import numpy as np
@@ -69,12 +70,23 @@ def errors(out, x):
 
 
 def tool_errors(out, x):
-    """Per sample: the tool's least rotation error in degrees over its turns."""
+    """Per sample: the tool's least rotation error in degrees over its turns, and (for a
+    table-frame branch) that error's parts in the table frame: the heading about the table's
+    normal and the tilt of the normal, in degrees (NaN for the image-plane branch)."""
     labels = quaternion_to_matrix(x["turns"]) @ quaternion_to_matrix(x["tool_q"])[:, None]
     r = out.tool_rotations[:, None]
     cos = ((r.transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
     deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~x["turns_valid"], 999)
-    return deg.min(-1).values
+    least, g = deg.min(-1)
+    heading = tilt = torch.full_like(least, math.nan)
+    if out.tool_poses is not None:  # the miss R_label R^T seen in the table frame
+        frames = out.tool_poses.frames
+        rows = torch.arange(len(g))
+        miss = frames.transpose(-1, -2) @ labels[rows, g] @ out.tool_rotations.transpose(-1, -2)
+        miss = miss @ frames
+        heading = torch.rad2deg(torch.atan2(miss[:, 1, 0], miss[:, 0, 0])).abs()
+        tilt = torch.rad2deg(torch.arccos(miss[:, 2, 2].clamp(-1, 1)))
+    return least, heading, tilt
 
 
 def start_from(branch: torch.nn.Module, path: str) -> None:
@@ -194,7 +206,7 @@ def main() -> None:
                 [t["part_boxes"] for t in batch.targets],
             )
             d, px, c, h = errors(out, x)
-            tools.append(tool_errors(out, x))
+            tools.append(torch.stack(tool_errors(out, x), -1))
             headings.append(h)
             degs.append(d)
             pxs.append(px * 320 / cfg.input_size[0])
@@ -202,7 +214,8 @@ def main() -> None:
     d, px = torch.cat(degs).numpy(), torch.cat(pxs).numpy()
     centre = torch.cat(centres).numpy()
     heading = torch.cat(headings).numpy()
-    tool = torch.cat(tools).numpy()
+    tool, tool_heading, tool_tilt = torch.cat(tools).numpy().T
+    near = tool <= 30
     print(
         json.dumps(
             {
@@ -219,6 +232,8 @@ def main() -> None:
                 "tool_rot_deg_median": float(np.median(tool)),
                 "tool_rot_acc_30": float((tool <= 30).mean()),
                 "tool_rot_acc_10": float((tool <= 10).mean()),
+                "tool_within_30_heading_deg_median": float(np.median(tool_heading[near])),
+                "tool_within_30_tilt_deg_median": float(np.median(tool_tilt[near])),
             }
         )
     )
