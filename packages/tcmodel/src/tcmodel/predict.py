@@ -57,11 +57,13 @@ class Result:
     """A prediction plus what is needed to report it: `to_dict()` is `tcmodel predict`'s JSON."""
 
     prediction: Prediction
-    parts_depth_m: np.ndarray
+    parts_depth: np.ndarray  # as given to `predict`: uint16 millimetres or float metres
     camera: Camera | None = None
 
     def ranked(self) -> list[dict[str, Any]]:
         p = self.prediction
+        # older models' attach points are read off the depth: converted once, only for them
+        depth = depth_m(self.parts_depth) if p.attach_xyz is None else None
         out = []
         for k in np.argsort(-p.scores, kind="stable"):
             item: dict[str, Any] = {
@@ -74,8 +76,7 @@ class Result:
                 item["attach_xyz"] = p.attach_xyz[k].round(5).tolist()
             elif self.camera is not None:  # older models: the surface seen at the pixel
                 item["attach_xyz"] = [
-                    _listed(self.camera.backproject(p.attach_uv[k][m], self.parts_depth_m))
-                    for m in range(2)
+                    _listed(self.camera.backproject(p.attach_uv[k][m], depth)) for m in range(2)
                 ]
             out.append(item)
         return out
@@ -123,7 +124,7 @@ class Predictor:
         pixels) replace the detections: the pairs are those boxes' pairs, in their order."""
         camera = as_camera(camera)
         out, scale = self.outputs(tool_depth, parts_depth, camera, boxes)
-        return Result(to_native(out.sample(0), scale), depth_m(parts_depth), camera)
+        return Result(to_native(out.sample(0), scale), parts_depth, camera)
 
     @torch.inference_mode()
     def outputs(
