@@ -34,8 +34,9 @@ from collections import Counter
 import numpy as np
 from scipy.spatial.transform import Rotation
 from tcgen.shards import ShardReader
+from tcmodel.metrics import Prediction as ModelPrediction
 from tcmodel.metrics import nearest_label
-from tcmodel.predict import load
+from tcmodel.predict import load, to_native
 from tcmodel.symmetry import METRIC_AXIS_STEPS, Symmetry
 from tcrobot.perception import PerceptionError
 from tcrobot.plan import make_plan
@@ -58,12 +59,11 @@ WAYS = (
 )
 
 
-def target_geometry(result, sample) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def target_geometry(p: ModelPrediction, sample) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """The model's (2, 4) quaternions, (2, 2) attach pixels and (2, 3) attach points (None for
     a model without them) for the target pair, in the order of the label's parts."""
     position = {p.index: k for k, p in enumerate(sample.parts)}
     t0, t1 = (position[i] for i in sample.target.parts)
-    p = result.prediction
     for k, (a, b) in enumerate(p.pairs):
         if {int(a), int(b)} == {t0, t1}:
             order = [0, 1] if int(a) == t0 else [1, 0]
@@ -90,11 +90,10 @@ def nearest_turn(orientation, symmetry: Symmetry | None, seen: np.ndarray) -> np
     return np.atleast_3d(turns.as_matrix()).reshape(-1, 3, 3)[int(np.argmin(miss))]
 
 
-def one_side(predictor, sample) -> dict[str, np.ndarray]:
+def one_side(out, sample) -> dict[str, np.ndarray]:
     """The target pair's (2, 4) quaternions with the labels' tool rotation and the model's
-    parts', and the other way round, in the order of the label's parts."""
-    boxes = (sample.tool.box, [p.box for p in sample.parts])
-    out, _ = predictor.outputs(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
+    parts', and the other way round, in the order of the label's parts; `out` is the model's
+    output on the labels' boxes."""
     tool = out.objects.tool_rotations[0].double().numpy()
     position = {p.index: k for k, p in enumerate(sample.parts)}
     parts = [position[i] for i in sample.target.parts]
@@ -167,7 +166,9 @@ def main() -> None:
         reader = readers.setdefault(shard, ShardReader(shard))
         sample = reader[k]
         scene = rebuilt_scene(reader, sample)
-        model = target_geometry(predictor.predict_sample(sample, gt_boxes=True), sample)
+        boxes = (sample.tool.box, [p.box for p in sample.parts])
+        out, scale = predictor.outputs(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
+        model = target_geometry(to_native(out.sample(0), scale), sample)
         q_label, uv_label, xyz_label, rot = nearest_equivalent(sample, model[0])
         row = {
             "shard": shard,
@@ -182,7 +183,7 @@ def main() -> None:
         label = (q_label, uv_label, xyz_label)
         predictions = ways(scene.sample, model, label)
         base = predictions["oracle"]
-        for name, q in one_side(predictor, sample).items():
+        for name, q in one_side(out, sample).items():
             predictions[name] = Prediction(
                 base.boxes, base.pair, 1.0, model[1], q, attach_xyz=model[2], tool_box=base.tool_box
             )
