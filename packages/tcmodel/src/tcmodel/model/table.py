@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 import torch.nn.functional as F
@@ -120,26 +121,37 @@ def box_owners(boxes: list[Tensor]) -> Tensor:
 
 @dataclass
 class Scene:
-    """One batch of images back in metres: every pixel's camera-frame point, the table, and
-    each point's place in the table's frame, which every crop of the image reads (so they are
-    computed once per image, not once per crop)."""
+    """One batch of images back in metres: every pixel's camera-frame point and the table, and
+    (derived once, when first asked for) each point's place in the table's frame, which every
+    crop of the image reads."""
 
     xyz: Tensor  # (B, h, w, 3)
     tables: Tables
-    plane: Tensor  # (B, h, w, 2) each point's (x, y) on the table, metres
-    heights: Tensor  # (B, h, w) each point's height above the table, metres
-    lowest: Tensor  # (B,) the image's lowest and highest point above the table
-    highest: Tensor
 
     @classmethod
     @torch.no_grad()
     def of(cls, xyz: Tensor) -> Scene:
         """(B, h, w, 3) camera-frame points -> their scene, the table fitted to them."""
-        tables = fit_tables(xyz)
-        plane = (xyz - tables.origin[:, None, None]) @ tables.frames[:, None, :, :2]
-        heights = tables.heights(xyz)
-        flat = heights.flatten(1)
-        return cls(xyz, tables, plane, heights, flat.amin(1), flat.amax(1))
+        return cls(xyz, fit_tables(xyz))
+
+    @cached_property
+    def plane(self) -> Tensor:
+        """(B, h, w, 2) each point's (x, y) on the table, metres."""
+        origin, frames = self.tables.origin, self.tables.frames
+        with torch.no_grad():
+            return (self.xyz - origin[:, None, None]) @ frames[:, None, :, :2]
+
+    @cached_property
+    def heights(self) -> Tensor:
+        """(B, h, w) each point's height above the table, metres."""
+        with torch.no_grad():
+            return self.tables.heights(self.xyz)
+
+    @cached_property
+    def height_range(self) -> tuple[Tensor, Tensor]:
+        """(B,) each image's lowest and (B,) highest point above the table."""
+        flat = self.heights.flatten(1)
+        return flat.amin(1), flat.amax(1)
 
 
 def scene(images: Tensor, K: Tensor, table: Tensor, depth_scale: float) -> Scene:
@@ -210,7 +222,8 @@ def crop_windows(
     h, w = xyz.shape[1:3]
     frames = tables.frames[owner]
     lift = ((centres - tables.origin[owner]) * tables.normal[owner]).sum(-1)  # 0 on the table
-    low, high = view.lowest[owner] - lift, view.highest[owner] - lift
+    lowest, highest = view.height_range
+    low, high = lowest[owner] - lift, highest[owner] - lift
     signs = torch.tensor(
         [[a, b] for a in (-1.0, 1.0) for b in (-1.0, 1.0)], device=xyz.device, dtype=xyz.dtype
     )
