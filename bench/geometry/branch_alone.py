@@ -6,7 +6,9 @@ held-out samples: the quick stage before training the whole model.
         --test /work/runs/geo/test --steps 800 [--minutes M] [--geometry table|crop]
 
 With `--init CKPT --table-refine SIDE --only-refine` it trains only an attach close-up on top of
-a trained model's frozen branch, for graft.py to put back (`--table-refine SIDE`).
+a trained model's frozen branch, for graft.py to put back (`--table-refine SIDE`). With
+`--only-tool` it trains and scores the tool's two looks alone (the parts are not read): the
+quick way to compare ways of reading the tool.
 
 A run stops at --steps, or after --minutes if that is given and comes first; with neither it
 runs ten minutes.
@@ -19,6 +21,7 @@ import itertools
 import json
 import math
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -27,6 +30,8 @@ from tcmodel.config import ModelConfig, model_config
 from tcmodel.data import ShardDataset, collate
 from tcmodel.model.losses import Criterion, pad_cat
 from tcmodel.model.rotations import quaternion_to_matrix
+from tcmodel.model.table import scene
+from tcmodel.model.table_geometry import pose_costs
 from tcmodel.model.targets import jitter_boxes
 from tcmodel.model.tcgrcnn import GEOMETRY_BRANCHES, GEOMETRY_WEIGHTS
 
@@ -73,7 +78,7 @@ def tool_errors(out, x):
     """Per sample: the tool's least rotation error in degrees over its turns, and (for a
     table-frame branch) that error's parts in the table frame: the heading about the table's
     normal and the tilt of the normal, in degrees (NaN for the image-plane branch)."""
-    labels = quaternion_to_matrix(x["turns"]) @ quaternion_to_matrix(x["tool_q"])[:, None]
+    labels = tool_labels(x)
     r = out.tool_rotations[:, None]
     cos = ((r.transpose(-1, -2) @ labels).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
     deg = torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).masked_fill(~x["turns_valid"], 999)
@@ -89,19 +94,44 @@ def tool_errors(out, x):
     return least, heading, tilt
 
 
-def start_from(branch: torch.nn.Module, path: str) -> None:
-    """The geometry branch of a whole-model checkpoint, all but a close-up it did not have."""
+def tool_labels(x) -> torch.Tensor:
+    """(B, G, 3, 3) camera-frame rotations of each tool's turns."""
+    return quaternion_to_matrix(x["turns"]) @ quaternion_to_matrix(x["tool_q"])[:, None]
+
+
+def read_tool(branch, batch, boxes, depth_scale: float):
+    """The table-frame branch's tool looks alone: (`Poses`, an output with the tool's fields)."""
+    views = batch.views
+    view = scene(batch.tool, views.tool_K, views.tool_table, depth_scale)
+    poses = branch.read(
+        (branch.tool_axis, branch.tool_net),
+        view,
+        views.tool_K,
+        boxes,
+        branch.tool_side,
+        branch.tool_cells,
+        False,
+    )
+    return poses, SimpleNamespace(tool_rotations=poses.answer()[0], tool_poses=poses)
+
+
+def start_from(branch: torch.nn.Module, path: str, tool_net: bool = True) -> None:
+    """The geometry branch of a whole-model checkpoint, all but a close-up it did not have
+    (and, with `tool_net` False, all but the tool's second look, which is then new)."""
     weights = read_checkpoint(path)["model"]
     prefix = "geometry."
     own = {k[len(prefix) :]: v.float() for k, v in weights.items() if k.startswith(prefix)}
+    if not tool_net:
+        own = {k: v for k, v in own.items() if not k.startswith("tool_net.")}
     missing, unexpected = branch.load_state_dict(own, strict=False)
-    if unexpected or any(not k.startswith("part_refine.") for k in missing):
+    new = ("part_refine.",) if tool_net else ("part_refine.", "tool_net.")
+    if unexpected or any(not k.startswith(new) for k in missing):
         raise SystemExit(f"{path}: not this branch (missing {missing}, unexpected {unexpected})")
 
 
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("--train", required=True)
+    p.add_argument("--train", required=True, nargs="+", help="training shards (folders)")
     p.add_argument("--test", required=True)
     p.add_argument("--minutes", type=float, default=None, help="stop here if sooner")
     p.add_argument("--steps", type=int, default=None)
@@ -115,6 +145,7 @@ def main() -> None:
     p.add_argument(
         "--table-cells", type=int, default=48, help="cells a side of the second look's crops"
     )
+    p.add_argument("--table-tool-cells", type=int, default=0, help="the tool's (0: --table-cells)")
     p.add_argument(
         "--table-attach", default="mlp", choices=["mlp", "heatmap"], help="the attach point's head"
     )
@@ -133,9 +164,14 @@ def main() -> None:
         action="store_true",
         help="train the close-up alone, the two looks it reads frozen (with --init)",
     )
+    p.add_argument(
+        "--only-tool", action="store_true", help="train and score the tool's looks alone"
+    )
     a = p.parse_args()
     if a.only_refine and not (a.init and a.table_refine):
         p.error("--only-refine needs --init and --table-refine")
+    if a.only_tool and (a.geometry != "table" or a.only_refine):
+        p.error("--only-tool needs --geometry table and no --only-refine")
     if a.minutes is None:
         a.minutes = float("inf") if a.steps else 10.0
     torch.manual_seed(a.seed)
@@ -146,6 +182,7 @@ def main() -> None:
         geometry=a.geometry,
         table_width=a.table_width,
         table_cells=a.table_cells,
+        table_tool_cells=a.table_tool_cells,
         table_attach=a.table_attach,
         table_refine=a.table_refine,
         table_face=a.table_face,
@@ -153,12 +190,14 @@ def main() -> None:
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)
     if a.init:
-        start_from(branch, a.init)
+        start_from(branch, a.init, tool_net=not a.table_tool_cells)
     trained = branch.parameters()
     if a.only_refine:
         branch.requires_grad_(False)
         branch.part_refine.requires_grad_(True)
         trained = branch.part_refine.parameters()
+    if a.only_tool:
+        trained = [*branch.tool_axis.parameters(), *branch.tool_net.parameters()]
     criterion = Criterion(**GEOMETRY_WEIGHTS)
 
     def forward(batch, tool_boxes, part_boxes):
@@ -176,10 +215,16 @@ def main() -> None:
         size = cfg.input_size
         tool_boxes = [jitter_boxes(t["tool_box"], cfg.box_jitter, size) for t in batch.targets]
         part_boxes = [jitter_boxes(t["part_boxes"], cfg.box_jitter, size) for t in batch.targets]
-        out = forward(batch, tool_boxes, part_boxes)
-        w = GEOMETRY_WEIGHTS
-        attach, rot = criterion.object_losses(out, batch.targets)
-        loss = w["attach"] * attach + w["quaternion"] * rot
+        if a.only_tool:
+            poses, _ = read_tool(branch, batch, tool_boxes, cfg.depth_scale)
+            cost, *_ = pose_costs(poses, tool_labels(x))
+            rot = cost.masked_fill(~x["turns_valid"], torch.inf).min(-1).values.mean()
+            attach = loss = rot
+        else:
+            out = forward(batch, tool_boxes, part_boxes)
+            w = GEOMETRY_WEIGHTS
+            attach, rot = criterion.object_losses(out, batch.targets)
+            loss = w["attach"] * attach + w["quaternion"] * rot
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -200,43 +245,40 @@ def main() -> None:
             a.test_samples // 8,
         ):
             x = inputs(batch)
-            out = forward(
-                batch,
-                [t["tool_box"] for t in batch.targets],
-                [t["part_boxes"] for t in batch.targets],
-            )
-            d, px, c, h = errors(out, x)
+            tool_boxes = [t["tool_box"] for t in batch.targets]
+            if a.only_tool:
+                _, out = read_tool(branch, batch, tool_boxes, cfg.depth_scale)
+            else:
+                out = forward(batch, tool_boxes, [t["part_boxes"] for t in batch.targets])
+                d, px, c, h = errors(out, x)
+                headings.append(h)
+                degs.append(d)
+                pxs.append(px * 320 / cfg.input_size[0])
+                centres.append(c * 320 / cfg.input_size[0])
             tools.append(torch.stack(tool_errors(out, x), -1))
-            headings.append(h)
-            degs.append(d)
-            pxs.append(px * 320 / cfg.input_size[0])
-            centres.append(c * 320 / cfg.input_size[0])
-    d, px = torch.cat(degs).numpy(), torch.cat(pxs).numpy()
-    centre = torch.cat(centres).numpy()
-    heading = torch.cat(headings).numpy()
+    report = {"steps": step, "minutes": round(minutes, 1)}
+    if not a.only_tool:
+        d, px = torch.cat(degs).numpy(), torch.cat(pxs).numpy()
+        report |= {
+            "parts": len(d),
+            "part_rot_deg_median": float(np.median(d)),
+            "part_rot_acc_30": float((d <= 30).mean()),
+            "attach_px_320_mean": float(px.mean()),
+            "attach_px_320_median": float(np.median(px)),
+            "box_centre_px_320_mean": float(torch.cat(centres).mean()),
+            "heading_deg_median": float(torch.cat(headings).median()),
+        }
     tool, tool_heading, tool_tilt = torch.cat(tools).numpy().T
     near = tool <= 30
-    print(
-        json.dumps(
-            {
-                "steps": step,
-                "minutes": round(minutes, 1),
-                "parts": len(d),
-                "part_rot_deg_median": float(np.median(d)),
-                "part_rot_acc_30": float((d <= 30).mean()),
-                "attach_px_320_mean": float(px.mean()),
-                "attach_px_320_median": float(np.median(px)),
-                "box_centre_px_320_mean": float(centre.mean()),
-                "heading_deg_median": float(np.median(heading)),
-                "tools": len(tool),
-                "tool_rot_deg_median": float(np.median(tool)),
-                "tool_rot_acc_30": float((tool <= 30).mean()),
-                "tool_rot_acc_10": float((tool <= 10).mean()),
-                "tool_within_30_heading_deg_median": float(np.median(tool_heading[near])),
-                "tool_within_30_tilt_deg_median": float(np.median(tool_tilt[near])),
-            }
-        )
-    )
+    report |= {
+        "tools": len(tool),
+        "tool_rot_deg_median": float(np.median(tool)),
+        "tool_rot_acc_30": float((tool <= 30).mean()),
+        "tool_rot_acc_10": float((tool <= 10).mean()),
+        "tool_within_30_heading_deg_median": float(np.median(tool_heading[near])),
+        "tool_within_30_tilt_deg_median": float(np.median(tool_tilt[near])),
+    }
+    print(json.dumps(report))
     if a.out:
         torch.save(branch.state_dict(), a.out)
 

@@ -357,6 +357,29 @@ def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
     assert out.part_poses.embedding.shape == (n, 256)
 
 
+def test_the_tools_second_look_has_its_own_cells(batch, monkeypatch):
+    """`table_tool_cells` sets the tool's second look apart from the parts' (`table_cells`),
+    and 0 leaves it at the parts'."""
+    from tcmodel.model import table_geometry
+
+    cfg, b = batch
+    sizes: list[int] = []
+    real = table_geometry.top_down
+
+    def recorded(*args):
+        sizes.append(args[-1])
+        return real(*args)
+
+    monkeypatch.setattr(table_geometry, "top_down", recorded)
+    for tool_cells, expected in ((96, [48, 48, 48, 96]), (0, [48, 96, 48, 96])):
+        sizes.clear()
+        parts_cells = 48 if tool_cells else 96
+        over = dict(table_cells=parts_cells, table_tool_cells=tool_cells)
+        out = on_labels_boxes(TableGeometry(dataclasses.replace(cfg, **over)).eval(), b)
+        assert sizes == expected
+        assert out.tool_rotations.shape == (len(b.targets), 3, 3)
+
+
 def test_the_close_up_is_centred_under_the_second_looks_point_and_gives_labels_back(batch):
     """`table_refine`: the third look is centred on the table under the second look's attach
     point and turned onto its heading; an answer equal to a label's offset in that frame makes
@@ -444,9 +467,10 @@ def test_the_close_up_is_smaller_than_the_second_look(side):
 
 
 @pytest.mark.parametrize("cells", [24, 72, 144])
-def test_the_second_looks_cells_are_48_times_a_power_of_two(cells):
-    with pytest.raises(ConfigError, match="table_cells"):
-        model_config("tc-grcnn-sr", "tiny", table_cells=cells)
+@pytest.mark.parametrize("field", ["table_cells", "table_tool_cells"])
+def test_the_second_looks_cells_are_48_times_a_power_of_two(cells, field):
+    with pytest.raises(ConfigError, match=field):
+        model_config("tc-grcnn-sr", "tiny", **{field: cells})
 
 
 def test_a_heatmap_cell_is_where_the_map_cell_under_it_is():

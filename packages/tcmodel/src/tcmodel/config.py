@@ -107,6 +107,8 @@ class ModelConfig:
     # cells a side of the second look's crops, the one that tells the face and the end: 48 is
     # 6.7 mm a cell for a part, 96 is 3.3 mm, nearer the input's 2-3 mm pixels (48 x 2^k)
     table_cells: int = 48
+    # the same for the tool's second look (0: table_cells): 48 is 10.4 mm a cell of its 0.5 m
+    table_tool_cells: int = 0
     # the part's attach point: "mlp", regressed from the second look's flattened 6x6 vector, or
     # "heatmap", the expectation of a heatmap over its 24x24 cells (model/attach_maps.py)
     table_attach: str = "mlp"
@@ -136,11 +138,13 @@ class ModelConfig:
                 f"pair_shape reads the table-frame branch: it needs geometry 'table', not "
                 f"{self.geometry!r} (set pair_shape false)"
             )
-        multiple = self.table_cells // 48
-        if self.table_cells % 48 or multiple < 1 or multiple & (multiple - 1):
-            raise ConfigError(
-                f"table_cells must be 48 times a power of two, not {self.table_cells}"
-            )
+        for name in ("table_cells", "table_tool_cells"):
+            cells = getattr(self, name)
+            multiple = cells // 48
+            if name == "table_tool_cells" and cells == 0:
+                continue
+            if cells % 48 or multiple < 1 or multiple & (multiple - 1):
+                raise ConfigError(f"{name} must be 48 times a power of two, not {cells}")
         if self.table_attach not in ("mlp", "heatmap"):
             raise ConfigError(f"unknown table_attach {self.table_attach!r}; one of mlp, heatmap")
         if not 0.0 <= self.table_refine < self.table_part:

@@ -114,6 +114,7 @@ class TableGeometry(nn.Module):
         pose = sum(WIDTHS.values())
         channels = 1 + len(HEIGHT_LEVELS)
         width, self.cells = cfg.table_width, cfg.table_cells
+        self.tool_cells = cfg.table_tool_cells or cfg.table_cells
         # with heatmaps, the part's second look regresses only each class's attach height
         self.part_points = None
         attach = ATTACH
@@ -123,7 +124,9 @@ class TableGeometry(nn.Module):
         self.part_net = CropNet(
             pose + attach, cfg.norm, width=width, channels=channels, cells=self.cells
         )
-        self.tool_net = CropNet(pose, cfg.norm, width=width, channels=channels, cells=self.cells)
+        self.tool_net = CropNet(
+            pose, cfg.norm, width=width, channels=channels, cells=self.tool_cells
+        )
         self.refine_side = cfg.table_refine
         self.part_refine = None
         if self.refine_side:
@@ -161,6 +164,7 @@ class TableGeometry(nn.Module):
         K: Tensor,
         boxes: list[Tensor],
         side: float,
+        cells: int,
         attach: bool,
         points: AttachMaps | None = None,
     ) -> Poses:
@@ -179,7 +183,7 @@ class TableGeometry(nn.Module):
         turned = angles + axis_angle(axis.detach())
         if self.training:  # the first look is a few degrees off: the second learns to correct it
             turned = turned + torch.randn_like(turned) * AXIS_NOISE
-        maps = top_down(view, heights, K, owner, centres, turned, side, self.cells)
+        maps = top_down(view, heights, K, owner, centres, turned, side, cells)
         out, embedding, levels = self.look(maps, nets[1])
         n = len(out)
         pose = sum(WIDTHS.values())
@@ -281,6 +285,7 @@ class TableGeometry(nn.Module):
             views.parts_K,
             part_boxes,
             self.part_side,
+            self.cells,
             True,
             self.part_points,
         )
@@ -290,6 +295,7 @@ class TableGeometry(nn.Module):
             views.tool_K,
             tool_boxes,
             self.tool_side,
+            self.tool_cells,
             False,
         )
         part_rotations, face, end, yaw = parts.answer()
