@@ -9,11 +9,13 @@ vectors the shape term reads have moved, and the pair choice with them.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import torch
 from tcmodel.checkpoint import TRAINING_RECORD, build_model, read_checkpoint, save_checkpoint
 from tcmodel.data import ShardDataset, collate
+from tcmodel.model import TCGRCNN
 
 
 def main() -> None:
@@ -25,15 +27,28 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=4)
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--pair-size",
+        action="store_true",
+        help="add the pairs' size term (new, trained here with the rest of the fitness)",
+    )
     p.add_argument("--out", required=True)
     a = p.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(1)
     saved = read_checkpoint(a.ckpt)
-    model = build_model(saved)
+    if a.pair_size and not saved["config"].pair_size:
+        saved["config"] = dataclasses.replace(saved["config"], pair_size=True)
+        model = TCGRCNN(saved["config"])
+        missing, unexpected = model.load_state_dict(saved["model"], strict=False)
+        if unexpected or any(not k.startswith("pair_size.") for k in missing):
+            raise SystemExit(f"{a.ckpt}: missing {missing}, unexpected {unexpected}")
+        saved["model_config"] = saved["config"].to_dict()
+    else:
+        model = build_model(saved)
     cfg = saved["config"]
     model.requires_grad_(False)
-    trained = [model.heads, model.pair_shape]
+    trained = [model.heads, model.pair_shape, *filter(None, [model.pair_size])]
     for module in trained:
         module.requires_grad_(True)
     params = [q for m in trained for q in m.parameters()]
@@ -58,7 +73,8 @@ def main() -> None:
     # kept by `tcmodel export` in model.json beside how the branch was grafted
     record["grafted"] = {
         **record.get("grafted", {}),
-        "realigned": f"bench/pairs/realign.py: the fitness head and the pairs' shape term alone, "
+        "realigned": f"bench/pairs/realign.py: the fitness head and the pairs' shape "
+        f"{'and size terms' if model.pair_size is not None else 'term'} alone, "
         f"{step} steps of batch {a.batch} at lr {a.lr}, seed {a.seed}, on {a.train}",
     }
     save_checkpoint(a.out, {**record, "model": model.state_dict()})

@@ -120,6 +120,8 @@ class ModelConfig:
     table_face: bool = False
     # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
     pair_shape: bool = True
+    # and from each object's sizes in metres along and across its heading (model/sizes.py)
+    pair_size: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -133,11 +135,12 @@ class ModelConfig:
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
         if self.geometry not in GEOMETRIES:
             raise ConfigError(f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}")
-        if self.pair_shape and self.geometry != "table":
-            raise ConfigError(
-                f"pair_shape reads the table-frame branch: it needs geometry 'table', not "
-                f"{self.geometry!r} (set pair_shape false)"
-            )
+        for name in ("pair_shape", "pair_size"):
+            if getattr(self, name) and self.geometry != "table":
+                raise ConfigError(
+                    f"{name} reads the table-frame branch: it needs geometry 'table', not "
+                    f"{self.geometry!r} (set {name} false)"
+                )
         for name in ("table_cells", "table_tool_cells"):
             cells = getattr(self, name)
             multiple = cells // 48
@@ -201,6 +204,7 @@ class ModelConfig:
         kw.setdefault("box_sampling", 2)
         kw.setdefault("sr_units", "pixels")  # and before metric squares
         kw.setdefault("pair_shape", False)  # and before the pairs' shape term
+        kw.setdefault("pair_size", False)  # and before the size term
         kw.setdefault("table_refine", 0.0)  # and before the attach close-up
         return cls(**kw)
 

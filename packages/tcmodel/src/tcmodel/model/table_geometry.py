@@ -27,6 +27,7 @@ from .attach_maps import AttachMaps
 from .geometry import CROP, CropNet, ObjectGeometry
 from .poses import CLASSES, ENDS, axis_angle, compose, decompose, end_of, yaw_of
 from .rotations import rot_z
+from .sizes import object_sizes
 from .table import Scene, Views, box_owners, box_rays, project, scenes, top_down
 
 # metres: each crop also goes in as "higher than this" masks, one channel a level. Normalisation
@@ -66,6 +67,9 @@ class Poses:
     # crop turned by `face_yaw` (N,), the second look's heading with its end
     faces: Tensor | None = None
     face_yaw: Tensor | None = None
+    # (N, SIZE_DIM) each object's sizes along and across its heading (`sizes.py`), for the
+    # pairs' size term
+    sizes: Tensor | None = None
 
     def subset(self, keep: Tensor) -> Poses:
         """The objects where `keep` (N,) is True."""
@@ -128,6 +132,7 @@ class TableGeometry(nn.Module):
             pose, cfg.norm, width=width, channels=channels, cells=self.tool_cells
         )
         self.refine_side = cfg.table_refine
+        self.measure = cfg.pair_size
         self.part_refine = None
         if self.refine_side:
             self.part_refine = CropNet(3, cfg.norm, width=width, channels=channels)
@@ -193,6 +198,9 @@ class TableGeometry(nn.Module):
             where = out[:, pose:].reshape(n, CLASSES, ENDS, -1)
             if points is not None:  # (x, y) from the heatmaps, the height regressed
                 where = torch.cat([points(*levels).view(n, CLASSES, ENDS, 2), where], -1)
+        sizes = None
+        if self.measure:
+            sizes = object_sizes(view, torch.cat(boxes), owner, centres, turned)
         poses = Poses(
             logits.view(n, CLASSES, ENDS),
             doubled.view(n, CLASSES, 2),
@@ -206,6 +214,7 @@ class TableGeometry(nn.Module):
             tables.frames[owner] @ rot_z(angles),
             embedding,
             attach_in_crop=points is not None,
+            sizes=sizes,
         )
         if attach and self.part_face is not None:
             poses = self.read_face(poses, view, heights, K, owner, turned)

@@ -20,6 +20,7 @@ from .pyramid import Pyramid
 from .rois import RoIs
 from .rpn import build_rpn
 from .shape_pairs import ShapePairs
+from .sizes import SIZE_DIM
 from .table import Views, pixels_per_metre, scenes
 from .table_geometry import TableGeometry
 from .targets import false_parts, jitter_boxes, with_false_parts
@@ -30,6 +31,7 @@ from .trunk import Trunk
 GEOMETRY_WEIGHTS = {"attach": 4.0, "quaternion": 1.0}
 GEOMETRY_BRANCHES: dict[str, type[nn.Module]] = {"table": TableGeometry, "crop": GeometryBranch}
 SHAPE_DIM = 256  # the table-frame branch's hidden vector per object
+SIZE_HIDDEN = 32  # the size term's width: five numbers per object need few
 
 
 class TCGRCNN(nn.Module):
@@ -63,6 +65,7 @@ class TCGRCNN(nn.Module):
         self.heads = Heads(self.relation.out_features, geometry=cfg.geometry == "heads")
         self.geometry = GEOMETRY_BRANCHES[cfg.geometry](cfg) if cfg.geometry != "heads" else None
         self.pair_shape = ShapePairs(SHAPE_DIM) if cfg.pair_shape else None
+        self.pair_size = ShapePairs(SIZE_DIM, SIZE_HIDDEN) if cfg.pair_size else None
         self.criterion = Criterion(**GEOMETRY_WEIGHTS) if self.geometry else Criterion()
 
     @property
@@ -201,6 +204,12 @@ class TCGRCNN(nn.Module):
             part_shape, tool_shape = objects.part_poses.embedding, objects.tool_poses.embedding
             assert part_shape is not None and tool_shape is not None
             logits = logits + self.pair_shape(part_shape, tool_shape, pairs, owner, counts)
+        if self.pair_size is not None:
+            assert objects is not None and objects.part_poses is not None
+            assert objects.tool_poses is not None
+            part_size, tool_size = objects.part_poses.sizes, objects.tool_poses.sizes
+            assert part_size is not None and tool_size is not None
+            logits = logits + self.pair_size(part_size, tool_size, pairs, owner, counts)
         attach_xyz = None
         if objects is not None:
             attach_uv, scale, quaternions, attach_xyz = assemble(objects, pairs, owner, counts)

@@ -1,0 +1,62 @@
+"""Each object's size in metres along and across its heading, measured from its box's points.
+
+Which two candidates rebuild the tool is mostly a question of sizes, and the candidates that
+the pair choice takes in the target's place are most often parts of other tools of about the
+same shape (docs/model.md, "The pairs' size term"). The shape vectors of the geometry branch
+hold sizes only as well as its 6.7 mm (part) and 10.4 mm (tool) cells and a trained CNN allow;
+the points of a box's pixels give them directly, to a pixel (2 to 4 mm on the table).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from .table import Scene
+
+MIN_HEIGHT = 0.005  # m: a pixel higher than this above the table belongs to an object
+LOW, HIGH = 0.05, 0.95  # quantiles that bound an extent, so a stray pixel does not set it
+SIZE_DIM = 5
+UNIT = 0.1  # m: sizes are given in decimetres, of the order of 1
+
+
+@torch.no_grad()
+def object_sizes(
+    view: Scene, boxes: Tensor, owner: Tensor, centres: Tensor, angles: Tensor
+) -> Tensor:
+    """(N, 4) boxes (input pixels) in images `owner` (N,), each with its table point `centres`
+    (N, 3) and heading `angles` (N,) about the table's normal -> (N, SIZE_DIM) in decimetres:
+    the extent along the heading and across it, the highest and the mean height, and how far
+    along the heading the heights' centre of mass lies from the extent's middle (unsigned: the
+    heading is known modulo a half turn). A box with no pixel above `MIN_HEIGHT` gets zeros."""
+    tables, heights = view.tables, view.heights
+    h, w = heights.shape[-2:]
+    centred = ((centres - tables.origin[owner])[:, None] @ tables.frames[owner, :, :2])[:, 0]
+    out = torch.zeros(len(boxes), SIZE_DIM, device=boxes.device, dtype=heights.dtype)
+    q = torch.tensor([LOW, HIGH], device=boxes.device, dtype=heights.dtype)
+    rows = zip(owner.tolist(), boxes.tolist(), angles.tolist(), strict=True)
+    for k, (o, box, angle) in enumerate(rows):
+        u0, v0 = max(0, math.floor(box[0])), max(0, math.floor(box[1]))
+        u1, v1 = min(w, math.ceil(box[2])), min(h, math.ceil(box[3]))
+        z = heights[o, v0:v1, u0:u1]
+        on = z > MIN_HEIGHT
+        if not bool(on.any()):
+            continue
+        xy = view.plane[o, v0:v1, u0:u1][on] - centred[k]
+        z = z[on]
+        c, s = math.cos(angle), math.sin(angle)
+        along, across = xy[:, 0] * c + xy[:, 1] * s, xy[:, 1] * c - xy[:, 0] * s
+        lo, hi = torch.quantile(along, q)
+        mass = (along * z).sum() / z.sum()
+        out[k] = torch.stack(
+            [
+                hi - lo,
+                torch.diff(torch.quantile(across, q))[0],
+                torch.quantile(z, HIGH),
+                z.mean(),
+                (mass - (lo + hi) / 2).abs(),
+            ]
+        )
+    return out / UNIT

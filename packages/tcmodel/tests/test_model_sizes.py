@@ -1,0 +1,94 @@
+"""The objects' sizes that the pairs' size term reads, on hand-made height images."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tcmodel.config import ConfigError, model_config
+from tcmodel.model.sizes import HIGH, LOW, UNIT, object_sizes
+from tcmodel.model.table import Scene, box_rays, points
+
+K = torch.tensor([[200.0, 0.0, 127.5], [0.0, 200.0, 95.5], [0.0, 0.0, 1.0]])
+PX = 200 / 0.8  # pixels per metre on a table 0.8 m below a camera looking straight down
+
+
+def hammer(along_u: bool) -> tuple[Scene, torch.Tensor]:
+    """A 12 x 2 cm handle 2 cm tall with a 2 x 4 cm head 4 cm tall at its +u (+v) end, on a
+    table 0.8 m below the camera, and a box around it."""
+    image = torch.zeros(1, 1, 192, 256)
+    long, short = round(0.12 * PX), round(0.02 * PX)
+    u0, v0 = 128 - long // 2, 96 - short // 2
+    handle = (slice(v0, v0 + short), slice(u0, u0 + long))
+    head = (slice(96 - short, 96 + short), slice(u0 + long - short, u0 + long))
+    image[0, 0][handle] = 0.4  # heights in units of 5 cm
+    image[0, 0][head] = 0.8
+    box = [u0 - 3.0, 96.0 - short - 3, u0 + long + 3.0, 96.0 + short + 3]
+    if not along_u:
+        image = image.transpose(-1, -2)[..., :192, :256].contiguous()
+        image = torch.nn.functional.pad(image, (0, 256 - image.shape[-1], 0, 0))
+        box = [box[1], box[0], box[3], box[2]]
+    xyz = points(image, K[None], torch.tensor([0.8]), 0.05)
+    return Scene.of(xyz), torch.tensor([box])
+
+
+@pytest.mark.parametrize("along_u", [True, False])
+def test_sizes_are_the_objects_extents_along_and_across_its_heading(along_u):
+    """Along its heading the handle and head measure their length, across it the head's
+    width; heights and the head's side of the mass come out; the camera's x is the table
+    frame's x and its y the frame's -y (seen from above), so a part along v heads at -90 deg."""
+    view, boxes = hammer(along_u)
+    owner = torch.tensor([0])
+    centre = view.tables.under(box_rays(boxes, K[None]), owner)
+    heading = torch.tensor([0.0 if along_u else -math.pi / 2])
+    sizes = object_sizes(view, boxes, owner, centre, heading)[0] * UNIT
+    spread = HIGH - LOW  # of a uniform extent the quantiles keep this share
+    assert float(sizes[0]) == pytest.approx(0.12 * spread, rel=0.1)
+    assert 0.02 * spread < float(sizes[1]) < 0.04
+    assert float(sizes[2]) == pytest.approx(0.04, abs=2e-3)
+    assert 0.02 < float(sizes[3]) < 0.04
+    assert float(sizes[4]) > 0.01  # the head end is heavier
+    # turned the other way round, the same sizes: the heading is modulo a half turn
+    back = object_sizes(view, boxes, owner, centre, heading + math.pi)[0] * UNIT
+    torch.testing.assert_close(back, sizes, atol=1e-4, rtol=0)
+    # a quarter turn off, the extents swap
+    across = object_sizes(view, boxes, owner, centre, heading + math.pi / 2)[0] * UNIT
+    assert float(across[0]) == pytest.approx(float(sizes[1]), rel=0.15)
+    assert float(across[1]) == pytest.approx(float(sizes[0]), rel=0.1)
+
+
+def test_a_box_over_bare_table_has_no_size():
+    view, _ = hammer(True)
+    owner = torch.tensor([0])
+    boxes = torch.tensor([[0.0, 0.0, 30.0, 30.0]])
+    centre = view.tables.under(box_rays(boxes, K[None]), owner)
+    assert object_sizes(view, boxes, owner, centre, torch.zeros(1)).abs().sum() == 0
+
+
+def test_the_size_term_needs_the_table_frame_branch():
+    with pytest.raises(ConfigError, match="pair_size"):
+        model_config("tc-grcnn-sr", "tiny", geometry="crop", pair_shape=False, pair_size=True)
+
+
+def test_the_fitness_loss_trains_the_size_term_and_old_configs_have_none(generated_samples):
+    """With `pair_size` every pair's logit gains the term, which the fitness loss trains; a
+    checkpoint's config from before it builds without it."""
+    from tcmodel.config import ModelConfig
+    from tcmodel.data import collate, encode
+    from tcmodel.model.tcgrcnn import TCGRCNN
+
+    torch.manual_seed(0)
+    cfg = model_config("tc-grcnn-sr", "tiny", pair_size=True)
+    model = TCGRCNN(cfg)
+    batch = collate([encode(s, cfg.input_size, cfg.depth_scale) for s in generated_samples[:2]])
+    out = model(batch.tool, batch.parts, targets=batch.targets, views=batch.views)
+    sizes = out.objects.part_poses.sizes
+    assert sizes.shape == (sum(len(b) for b in out.part_boxes), 5)  # hard negatives too
+    labelled = sum(len(t["part_boxes"]) for t in batch.targets)
+    assert int((sizes[:, 0] > 0).sum()) >= labelled  # every labelled part has a length
+    out.losses["fitness"].backward()
+    assert float(model.pair_size.score[-1].weight.grad.abs().sum()) > 0
+    old = cfg.to_dict()
+    del old["pair_size"]
+    assert not ModelConfig.from_dict(old).pair_size
