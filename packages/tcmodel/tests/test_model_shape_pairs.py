@@ -41,12 +41,15 @@ def test_the_shape_term_needs_the_table_frame_branch():
     del old["pair_shape"]  # a checkpoint from before the term builds without it
     assert not ModelConfig.from_dict(old).pair_shape
 
-    def flags(geometry, pair_shape=None):
-        return model_overrides(argparse.Namespace(geometry=geometry, pair_shape=pair_shape))
+    def flags(geometry, pair_shape=None, pair_size=False):
+        return model_overrides(
+            argparse.Namespace(geometry=geometry, pair_shape=pair_shape, pair_size=pair_size)
+        )
 
     assert flags(None) == {}
     assert flags("crop") == {"geometry": "crop", "pair_shape": False}
     assert flags("table", False) == {"geometry": "table", "pair_shape": False}
+    assert flags(None, pair_size=True) == {"pair_size": True}
 
 
 def test_the_fitness_loss_trains_the_shape_vectors(generated_samples):

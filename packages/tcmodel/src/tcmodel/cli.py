@@ -25,6 +25,8 @@ def model_overrides(args: argparse.Namespace) -> dict[str, object]:
         out["pair_shape"] = args.pair_shape
     elif args.geometry not in (None, "table"):
         out["pair_shape"] = False
+    if args.pair_size:
+        out["pair_size"] = True
     return out
 
 
@@ -46,6 +48,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="add the table-frame branch's shape term to each pair's fitness (default: on "
         "with the table-frame branch, which it needs)",
+    )
+    p.add_argument(
+        "--pair-size",
+        action="store_true",
+        help="add the size term (each object's extents in metres) to each pair's fitness; "
+        "needs the table-frame branch (docs/model.md, 'The pairs' size term')",
     )
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch-size", type=int, default=4)
