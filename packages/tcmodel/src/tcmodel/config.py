@@ -143,9 +143,9 @@ class ModelConfig:
                 )
         for name in ("table_cells", "table_tool_cells"):
             cells = getattr(self, name)
-            multiple = cells // 48
-            if name == "table_tool_cells" and cells == 0:
+            if name == "table_tool_cells" and cells == 0:  # the parts' cells
                 continue
+            multiple = cells // 48
             if cells % 48 or multiple < 1 or multiple & (multiple - 1):
                 raise ConfigError(f"{name} must be 48 times a power of two, not {cells}")
         if self.table_attach not in ("mlp", "heatmap"):

@@ -1,8 +1,8 @@
 """Each object's size in metres along and across its heading, measured from its box's points.
 
 Which two candidates rebuild the tool is mostly a question of sizes, and the candidates that
-the pair choice takes in the target's place are most often parts of other tools of about the
-same shape (docs/model.md, "The pairs' size term"). The shape vectors of the geometry branch
+the pair choice takes in the target's place are most often parts of other tools (docs/model.md,
+"The pairs' size term"). The shape vectors of the geometry branch
 hold sizes only as well as its 6.7 mm (part) and 10.4 mm (tool) cells and a trained CNN allow;
 the points of a box's pixels give them directly, to a pixel (2 to 4 mm on the table).
 """
