@@ -103,15 +103,7 @@ def read_tool(branch, batch, boxes, depth_scale: float):
     """The table-frame branch's tool looks alone: (`Poses`, an output with the tool's fields)."""
     views = batch.views
     view = scene(batch.tool, views.tool_K, views.tool_table, depth_scale)
-    poses = branch.read(
-        (branch.tool_axis, branch.tool_net),
-        view,
-        views.tool_K,
-        boxes,
-        branch.tool_side,
-        branch.tool_cells,
-        False,
-    )
+    poses = branch.read_tool(view, views.tool_K, boxes)
     return poses, SimpleNamespace(tool_rotations=poses.answer()[0], tool_poses=poses)
 
 

@@ -335,12 +335,10 @@ def test_the_branch_width_is_the_configs():
             assert net.mlp[-1].in_features == 256
 
 
-def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
-    """`table_cells` = 96 makes the second look's maps (face and end) 96 cells a side while the
-    first look (the heading) stays at 48, and the answers keep their shapes."""
+def crop_sizes(monkeypatch) -> list[int]:
+    """The cells a side of every top-down map the branch makes from now on, in order."""
     from tcmodel.model import table_geometry
 
-    cfg, b = batch
     sizes: list[int] = []
     real = table_geometry.top_down
 
@@ -349,6 +347,14 @@ def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
         return real(*args)
 
     monkeypatch.setattr(table_geometry, "top_down", recorded)
+    return sizes
+
+
+def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
+    """`table_cells` = 96 makes the second look's maps (face and end) 96 cells a side while the
+    first look (the heading) stays at 48, and the answers keep their shapes."""
+    cfg, b = batch
+    sizes = crop_sizes(monkeypatch)
     fine = TableGeometry(dataclasses.replace(cfg, table_cells=96)).eval()
     out = on_labels_boxes(fine, b)
     assert sizes == [48, 96, 48, 96]  # parts' two looks, then the tool's
@@ -360,17 +366,8 @@ def test_the_second_look_reads_finer_cells_when_asked(batch, monkeypatch):
 def test_the_tools_second_look_has_its_own_cells(batch, monkeypatch):
     """`table_tool_cells` sets the tool's second look apart from the parts' (`table_cells`),
     and 0 leaves it at the parts'."""
-    from tcmodel.model import table_geometry
-
     cfg, b = batch
-    sizes: list[int] = []
-    real = table_geometry.top_down
-
-    def recorded(*args):
-        sizes.append(args[-1])
-        return real(*args)
-
-    monkeypatch.setattr(table_geometry, "top_down", recorded)
+    sizes = crop_sizes(monkeypatch)
     for tool_cells, expected in ((96, [48, 48, 48, 96]), (0, [48, 96, 48, 96])):
         sizes.clear()
         parts_cells = 48 if tool_cells else 96

@@ -222,6 +222,12 @@ class TableGeometry(nn.Module):
             poses = self.refine(poses, view, heights, K, owner, turned)
         return poses
 
+    def read_tool(self, view: Scene, K: Tensor, boxes: list[Tensor]) -> Poses:
+        """The tool's two looks (no attach point)."""
+        return self.read(
+            (self.tool_axis, self.tool_net), view, K, boxes, self.tool_side, self.tool_cells, False
+        )
+
     def read_face(
         self, poses: Poses, view: Scene, heights: Tensor, K: Tensor, owner: Tensor, turned: Tensor
     ) -> Poses:
@@ -298,15 +304,7 @@ class TableGeometry(nn.Module):
             True,
             self.part_points,
         )
-        tool = self.read(
-            (self.tool_axis, self.tool_net),
-            tool_scene,
-            views.tool_K,
-            tool_boxes,
-            self.tool_side,
-            self.tool_cells,
-            False,
-        )
+        tool = self.read_tool(tool_scene, views.tool_K, tool_boxes)
         part_rotations, face, end, yaw = parts.answer()
         point = parts.points(face, end, yaw) if parts.refined is None else parts.refined
         uv = project(point, parts.K)

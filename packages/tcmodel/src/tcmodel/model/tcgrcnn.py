@@ -198,18 +198,15 @@ class TCGRCNN(nn.Module):
             objects = self.geometry(tool, parts, tool_boxes, part_boxes, views, seen)
         elif self.geometry is not None:
             objects = self.geometry(tool, parts, tool_boxes, part_boxes)
-        if self.pair_shape is not None:
-            assert objects is not None and objects.part_poses is not None
-            assert objects.tool_poses is not None
-            part_shape, tool_shape = objects.part_poses.embedding, objects.tool_poses.embedding
-            assert part_shape is not None and tool_shape is not None
-            logits = logits + self.pair_shape(part_shape, tool_shape, pairs, owner, counts)
-        if self.pair_size is not None:
-            assert objects is not None and objects.part_poses is not None
-            assert objects.tool_poses is not None
-            part_size, tool_size = objects.part_poses.sizes, objects.tool_poses.sizes
-            assert part_size is not None and tool_size is not None
-            logits = logits + self.pair_size(part_size, tool_size, pairs, owner, counts)
+        # the pairs' shape and size terms read the table-frame branch's per-object vectors
+        for term, name in ((self.pair_shape, "embedding"), (self.pair_size, "sizes")):
+            if term is not None:
+                assert objects is not None
+                part_poses, tool_poses = objects.part_poses, objects.tool_poses
+                assert part_poses is not None and tool_poses is not None
+                part_v, tool_v = getattr(part_poses, name), getattr(tool_poses, name)
+                assert part_v is not None and tool_v is not None
+                logits = logits + term(part_v, tool_v, pairs, owner, counts)
         attach_xyz = None
         if objects is not None:
             attach_uv, scale, quaternions, attach_xyz = assemble(objects, pairs, owner, counts)
