@@ -107,16 +107,21 @@ def read_tool(branch, batch, boxes, depth_scale: float):
     return poses, SimpleNamespace(tool_rotations=poses.answer()[0], tool_poses=poses)
 
 
-def start_from(branch: torch.nn.Module, path: str, tool_net: bool = True) -> None:
-    """The geometry branch of a whole-model checkpoint, all but a close-up it did not have
-    (and, with `tool_net` False, all but the tool's second look, which is then new)."""
-    weights = read_checkpoint(path)["model"]
+def start_from(branch: torch.nn.Module, path: str) -> None:
+    """The geometry branch of a whole-model checkpoint, all but a close-up it did not have and a
+    tool's second look of other cells (`--table-tool-cells`), which are then new."""
+    checkpoint = read_checkpoint(path)
+    saved = ModelConfig.from_dict(checkpoint["model_config"])
+    cells = getattr(branch, "tool_cells", None)  # only the table branch's tool look has cells
+    other_cells = cells is not None and cells != (saved.table_tool_cells or saved.table_cells)
     prefix = "geometry."
-    own = {k[len(prefix) :]: v.float() for k, v in weights.items() if k.startswith(prefix)}
-    if not tool_net:
+    own = {
+        k[len(prefix) :]: v.float() for k, v in checkpoint["model"].items() if k.startswith(prefix)
+    }
+    if other_cells:
         own = {k: v for k, v in own.items() if not k.startswith("tool_net.")}
     missing, unexpected = branch.load_state_dict(own, strict=False)
-    new = ("part_refine.",) if tool_net else ("part_refine.", "tool_net.")
+    new = ("part_refine.", "tool_net.") if other_cells else ("part_refine.",)
     if unexpected or any(not k.startswith(new) for k in missing):
         raise SystemExit(f"{path}: not this branch (missing {missing}, unexpected {unexpected})")
 
@@ -182,7 +187,7 @@ def main() -> None:
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)
     if a.init:
-        start_from(branch, a.init, tool_net=not a.table_tool_cells)
+        start_from(branch, a.init)
     trained = branch.parameters()
     if a.only_refine:
         branch.requires_grad_(False)

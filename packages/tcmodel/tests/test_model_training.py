@@ -93,6 +93,30 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
     assert sum(p for _, p in ckpt["data_state"].values()) == 5 * 2  # 5 steps of batch 2
 
 
+def test_resume_drops_the_rows_logged_after_its_checkpoint(shard_dir, tmp_path):
+    """A run stopped between checkpoints had logged steps that the resumed run trains again:
+    metrics.csv keeps each step once, the resumed run's."""
+    base = dict(
+        shards=str(shard_dir),
+        out=tmp_path,
+        preset="tiny",
+        progress=False,
+        log_every=1,
+        batch_size=2,
+    )
+    train(TrainArgs(steps=2, **base))
+    at_two = (tmp_path / "last.pt").read_bytes()
+    train(TrainArgs(steps=4, resume=True, **base))
+    (tmp_path / "last.pt").write_bytes(
+        at_two
+    )  # as if stopped after logging step 4, before its save
+    train(TrainArgs(steps=5, resume=True, **base))
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5]
+    assert all(r["loss"] for r in rows)
+
+
 def test_resume_refuses_another_optimiser(shard_dir, tmp_path):
     """An AdamW run (the default) resumed as SGD would load AdamW's state into SGD (a KeyError
     deep in torch): it is refused up front, naming what differs."""

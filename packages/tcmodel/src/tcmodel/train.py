@@ -162,13 +162,19 @@ def write_curves(csv_path: Path, png_path: Path) -> None:
 
 
 class Logger:
-    """metrics.csv rows, appended across resumed runs (rank 0 only)."""
+    """metrics.csv rows, appended across resumed runs (rank 0 only). A run resumed from step N
+    drops the rows after N: a run stopped between checkpoints had logged steps it trains again."""
 
-    def __init__(self, path: Path, resume: bool) -> None:
+    def __init__(self, path: Path, resumed_step: int | None) -> None:
         self.path = path
-        if not (resume and path.exists()):
-            with open(path, "w", newline="") as f:
-                csv.writer(f).writerow(CSV_FIELDS)
+        kept: list[dict[str, str]] = []
+        if resumed_step is not None and path.exists():
+            with open(path, newline="") as f:
+                kept = [r for r in csv.DictReader(f) if int(r["step"]) <= resumed_step]
+        with open(path, "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(CSV_FIELDS)
+            writer.writerows([r.get(k) or "" for k in CSV_FIELDS] for r in kept)
 
     def write(self, row: dict[str, Any]) -> None:
         with open(self.path, "a", newline="") as f:
@@ -450,7 +456,7 @@ def train(
         def val_samples() -> Iterable[Any]:
             return iter_samples(val_paths, args.val_samples)
 
-    logger = Logger(out / "metrics.csv", run.resumed) if rank == 0 else None
+    logger = Logger(out / "metrics.csv", run.step if run.resumed else None) if rank == 0 else None
     bar = None
     if rank == 0 and args.progress:
         from tqdm import tqdm
