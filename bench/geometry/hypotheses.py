@@ -75,8 +75,9 @@ def occupancy(points: np.ndarray) -> np.ndarray:
     return np.stack([(height > level).astype(np.float32) for level in LEVELS], -1)
 
 
-def match(built: np.ndarray, reference: np.ndarray) -> float:
-    """Best IoU, over translations, of the built tool's occupancy with the reference's."""
+def match(built: np.ndarray, reference: np.ndarray) -> tuple[float, list[float]]:
+    """Best IoU, over translations, of the built tool's occupancy with the reference's: over
+    all LEVELS at once, and at each level alone."""
     built = built - [0.0, 0.0, built[:, 2].min()]  # resting on the table
     b = occupancy(built)
     H = 2 * max(b.shape[0], reference.shape[0]) + 4
@@ -84,8 +85,13 @@ def match(built: np.ndarray, reference: np.ndarray) -> float:
     canvas = np.zeros((H, W, len(LEVELS)), np.float32)
     y0, x0 = (H - reference.shape[0]) // 2, (W - reference.shape[1]) // 2
     canvas[y0 : y0 + reference.shape[0], x0 : x0 + reference.shape[1]] = reference
-    best = float(cv2.matchTemplate(canvas, b, cv2.TM_CCORR).max())
-    return best / (b.sum() + reference.sum() - best)
+
+    def iou(c: np.ndarray, t: np.ndarray) -> float:  # c: the reference on its canvas
+        best = float(cv2.matchTemplate(c, t, cv2.TM_CCORR).max())
+        return best / max(float(t.sum() + c.sum()) - best, 1e-9)
+
+    levels = [iou(canvas[..., i].copy(), b[..., i].copy()) for i in range(len(LEVELS))]
+    return iou(canvas, b), levels
 
 
 def combinations(predictor, sample, scene, k: int) -> list[dict] | None:
@@ -123,9 +129,10 @@ def combinations(predictor, sample, scene, k: int) -> list[dict] | None:
             built_ok = bool(execute(scene, plan).success)
         except (PerceptionError, PredictionError):
             built_ok = False
-        logp = float(classes[0][2][choice[0]] + classes[1][2][choice[1]])
-        out.append({"classes": choice, "match": float(match(built, reference)), "logp": logp,
-                    "built": built_ok})  # fmt: skip
+        logps = [float(classes[m][2][choice[m]]) for m in (0, 1)]
+        overall, levels = match(built, reference)
+        out.append({"classes": choice, "match": overall, "match_levels": levels,
+                    "logp": sum(logps), "logp_parts": logps, "built": built_ok})  # fmt: skip
     return out
 
 
