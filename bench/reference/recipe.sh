@@ -2,7 +2,7 @@
 # The reference runs of docs/results.md, stage by stage: the data, all four variants trained on
 # the same data for the same steps, their Table I and Table II, the checkpoint we ship.
 #
-#   bench/reference/recipe.sh data            # train 2,000 (TRAIN_N=...) / val 100 / test 500
+#   bench/reference/recipe.sh data            # train 10,000 (TRAIN_N=...) / val 100 / test 500
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
 #   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) again with seeds 1 and 2
@@ -17,9 +17,11 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 BIN=${BIN:-.venv/bin}
 REF=${REF:-runs/reference}
-STEPS=${STEPS:-2000}
-# the published runs' 2,000 training samples; with more, the first 2,000 are the same bytes
-TRAIN_N=${TRAIN_N:-2000}
+# the third edition's: 6,000 steps on 10,000 samples (the second edition's were 2,000 samples,
+# trained to 2,000 steps and resumed to 4,000 and 6,000); tcgen derives every sample from (job
+# seed, scene index), so a smaller TRAIN_N gives the first samples of the larger set
+STEPS=${STEPS:-6000}
+TRAIN_N=${TRAIN_N:-10000}
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
 SEEDS=${SEEDS:-"1 2"}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
