@@ -70,8 +70,9 @@ def test_tiny_overfits_16_generated_samples(generated_samples, tmp_path):
     assert summary["best_val_ats"] >= 0.9, f"training ATS only {summary['best_val_ats']}"
 
 
-def test_resume_continues_the_run(shard_dir, tmp_path):
-    base = dict(
+def logged_run(shard_dir, tmp_path) -> dict:
+    """A tiny run's arguments that log every step, for the resume tests."""
+    return dict(
         shards=str(shard_dir),
         out=tmp_path,
         preset="tiny",
@@ -79,6 +80,10 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
         log_every=1,
         batch_size=2,
     )
+
+
+def test_resume_continues_the_run(shard_dir, tmp_path):
+    base = logged_run(shard_dir, tmp_path)
     before = train(TrainArgs(steps=3, **base))
     first = (tmp_path / "metrics.csv").read_text()
     summary = train(TrainArgs(steps=5, resume=True, **base))
@@ -96,20 +101,12 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
 def test_resume_drops_the_rows_logged_after_its_checkpoint(shard_dir, tmp_path):
     """A run stopped between checkpoints had logged steps that the resumed run trains again:
     metrics.csv keeps each step once, the resumed run's."""
-    base = dict(
-        shards=str(shard_dir),
-        out=tmp_path,
-        preset="tiny",
-        progress=False,
-        log_every=1,
-        batch_size=2,
-    )
+    base = logged_run(shard_dir, tmp_path)
     train(TrainArgs(steps=2, **base))
     at_two = (tmp_path / "last.pt").read_bytes()
     train(TrainArgs(steps=4, resume=True, **base))
-    (tmp_path / "last.pt").write_bytes(
-        at_two
-    )  # as if stopped after logging step 4, before its save
+    # as if stopped after logging step 4, before its checkpoint
+    (tmp_path / "last.pt").write_bytes(at_two)
     train(TrainArgs(steps=5, resume=True, **base))
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
