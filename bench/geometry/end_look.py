@@ -29,6 +29,7 @@ from tcrobot.plan import make_plan
 from tcrobot.prediction import Prediction, PredictionError, oracle
 from tcrobot.sim import execute
 from tcrobot.trials import rebuilt_scene, tasks_of
+from two_stage import cache_and_fit
 
 CELLS = 48
 AMBIGUOUS_M = 0.01  # both ends this near each other's distance to the label: no answer
@@ -252,22 +253,11 @@ def builds(a: argparse.Namespace) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    c = sub.add_parser("cache")
-    c.add_argument("--ckpt", required=True)
-    c.add_argument("--shards", required=True)
-    c.add_argument("--limit", type=int, default=500)
-    c.add_argument("--out", required=True)
-    f = sub.add_parser("fit")
-    f.add_argument("--train", required=True)
-    f.add_argument("--val", required=True)
-    f.add_argument("--test", required=True)
+    ap, sub, _, f = cache_and_fit(__doc__.split("\n\n")[0])
     f.add_argument("--steps", type=int, default=3000)
     f.add_argument("--batch", type=int, default=32)
     f.add_argument("--lr", type=float, default=1e-3)
     f.add_argument("--width", type=int, default=16)
-    f.add_argument("--seed", type=int, default=0)
     f.add_argument("--save", default=None, help="the fitted end look's weights")
     b = sub.add_parser("builds")
     b.add_argument("--ckpt", required=True)

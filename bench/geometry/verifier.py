@@ -26,6 +26,7 @@ from tcgen.shards import ShardReader
 from tcmodel.metrics import nearest_label
 from tcmodel.predict import load
 from tcrobot.trials import tasks_of
+from two_stage import cache_and_fit
 
 K = 3  # hypotheses per part
 GOOD_DEG = 30.0
@@ -167,20 +168,9 @@ def fit(a: argparse.Namespace) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-    c = sub.add_parser("cache")
-    c.add_argument("--ckpt", required=True)
-    c.add_argument("--shards", required=True)
-    c.add_argument("--limit", type=int, default=500)
-    c.add_argument("--out", required=True)
-    f = sub.add_parser("fit")
-    f.add_argument("--train", required=True)
-    f.add_argument("--val", required=True)
-    f.add_argument("--test", required=True)
+    ap, _, _, f = cache_and_fit(__doc__.split("\n\n")[0])
     f.add_argument("--inputs", default="both", choices=["none", "part", "tool", "both"])
     f.add_argument("--epochs", type=int, default=60)
-    f.add_argument("--seed", type=int, default=0)
     f.add_argument("--builds", default=None, help="hypotheses.py's run on the test shards")
     f.add_argument("--shards", default=None, help="the test shards (with --builds)")
     a = ap.parse_args()
