@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
+from hypotheses import builds as pair_builds
 from tcgen.camera import depth_m
 from tcgen.shards import ShardReader
 from tcmodel.model.geometry import CropNet
@@ -25,9 +25,7 @@ from tcmodel.model.table_geometry import TableGeometry
 from tcmodel.predict import load
 from tcmodel.symmetry import label_equivalents
 from tcrobot.perception import PerceptionError, perceive
-from tcrobot.plan import make_plan
-from tcrobot.prediction import Prediction, PredictionError, oracle
-from tcrobot.sim import execute
+from tcrobot.prediction import oracle
 from tcrobot.trials import rebuilt_scene, tasks_of
 from two_stage import cache_and_fit
 
@@ -36,9 +34,12 @@ AMBIGUOUS_M = 0.01  # both ends this near each other's distance to the label: no
 FAR_M = 0.04  # neither end this near the label's point: the face or heading is wrong, not the end
 
 
-def both_ends(branch: TableGeometry, seen: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def both_ends(
+    branch: TableGeometry, seen: dict
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, torch.Tensor]:
     """(N, 2, CELLS, CELLS) close-ups at either end of each part's top face, (N, 2, 3) those
-    attach points (camera frame) and (N, 2) the second look's log-probabilities of each end."""
+    attach points (camera frame), (N, 2) the second look's log-probabilities of each end and
+    (N,) that face (the most likely over both ends)."""
     poses, view, heights = seen["poses"], seen["view"], seen["heights"]
     K, owner, turned = seen["K"], seen["owner"], seen["turned"]
     logp = torch.log_softmax(poses.logits.flatten(1), -1).view(-1, poses.logits.shape[1], ENDS)
@@ -61,6 +62,7 @@ def both_ends(branch: TableGeometry, seen: dict) -> tuple[np.ndarray, np.ndarray
         torch.stack(maps, 1)[:, :, 0].numpy().astype(np.float16),
         torch.stack(points, 1).double().numpy(),
         logp[rows, face].numpy(),
+        face,
     )
 
 
@@ -92,7 +94,7 @@ def cache(a: argparse.Namespace) -> None:
             predictor.outputs(
                 s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
             )
-            maps, points, logp = both_ends(branch, seen)
+            maps, points, logp, _ = both_ends(branch, seen)
         position = {p.index: j for j, p in enumerate(s.parts)}
         for m, (_, _, xyz) in enumerate(label_equivalents(s, s.target)):
             j = position[s.target.parts[m]]
@@ -171,24 +173,14 @@ def one_hot_logits(face: torch.Tensor, end: torch.Tensor) -> torch.Tensor:
     return logits
 
 
-def build(sample, scene, R_tool: np.ndarray, R: np.ndarray, xyz: np.ndarray) -> bool | None:
-    """Whether the target pair, its parts at camera-frame rotations R (2, 3, 3) and attach
-    points xyz (2, 3), builds; None where perception finds no part in a box."""
-    base = oracle(sample)
+def plannable(sample) -> bool:
+    """Whether perception finds a table and objects in both images (as `tcrobot sim` needs)."""
     try:
         perceive(depth_m(sample.parts_depth), sample.camera)
         perceive(depth_m(sample.tool_depth), sample.camera)
     except PerceptionError:
-        return None
-    quaternions = Rotation.from_matrix(np.stack([R_tool @ r.T for r in R])).as_quat()
-    uv = sample.camera.project(xyz)
-    prediction = Prediction(base.boxes, base.pair, 1.0, uv, quaternions, attach_xyz=xyz)
-    try:
-        return bool(
-            execute(scene, make_plan(prediction, sample.parts_depth, sample.camera)).success
-        )
-    except (PerceptionError, PredictionError):
         return False
+    return True
 
 
 def builds(a: argparse.Namespace) -> None:
@@ -209,15 +201,13 @@ def builds(a: argparse.Namespace) -> None:
             out, _ = predictor.outputs(
                 s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
             )
-            maps, _, logp = both_ends(branch, seen)
+            maps, _, logp, face = both_ends(branch, seen)
             x = torch.tensor(maps.astype(np.float32))[:, :, None]
             x = torch.cat([x, (x > branch.levels.view(1, 1, -1, 1, 1)).float()], 2)
             chosen = (end_net(x.flatten(0, 1)).view(-1, 2) + torch.tensor(logp)).argmax(-1)
             poses = seen["poses"]
             final = out.objects.part_poses  # with the close-up's points
             R_model, face_model, end_model, yaw_model = final.answer()
-            face = torch.log_softmax(poses.logits.flatten(1), -1).view(-1, 6, ENDS)
-            face = face.logsumexp(-1).argmax(-1)
             rows = torch.arange(len(face))
             yaw = yaw_of(axis_angle(poses.doubled[rows, face]), chosen)
             R_end = poses.frames @ compose(face, yaw, poses.tilt[rows, face])
@@ -235,13 +225,16 @@ def builds(a: argparse.Namespace) -> None:
             "model": (R_model, model_xyz),
             "end look": (R_end, refined if refined is not None else point),
         }
-        scene = rebuilt_scene(reader, s)
-        results = {
-            w: build(s, scene, R_tool, R[order].double().numpy(), xyz[order].double().numpy())
-            for w, (R, xyz) in ways.items()
-        }
-        if any(r is None for r in results.values()):
+        if not plannable(s):
             continue
+        scene, base = rebuilt_scene(reader, s), oracle(s)
+        results = {
+            w: pair_builds(
+                s, scene, base, R_tool @ R[order].double().numpy().transpose(0, 2, 1),
+                xyz[order].double().numpy(),
+            )
+            for w, (R, xyz) in ways.items()
+        }  # fmt: skip
         counts["samples"] += 1
         changed = (chosen[order] != end_model[order]) | (face[order] != face_model[order])
         counts["ends changed"] += int(changed.any())

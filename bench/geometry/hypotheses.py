@@ -94,6 +94,19 @@ def match(built: np.ndarray, reference: np.ndarray) -> tuple[float, list[float]]
     return iou(canvas, b), levels
 
 
+def builds(sample, scene, base: Prediction, rotations: np.ndarray, xyz: np.ndarray) -> bool:
+    """Whether the pair of `base` (the oracle's boxes and target pair) builds, its parts given
+    the pair's rotations R_tool R_k^T (2, 3, 3) and camera-frame attach points xyz (2, 3)."""
+    quaternions = Rotation.from_matrix(rotations).as_quat()
+    uv = sample.camera.project(xyz)
+    prediction = Prediction(base.boxes, base.pair, 1.0, uv, quaternions, attach_xyz=xyz)
+    try:
+        plan = make_plan(prediction, sample.parts_depth, sample.camera)
+        return bool(execute(scene, plan).success)
+    except (PerceptionError, PredictionError):
+        return False
+
+
 def combinations(predictor, sample, scene, k: int) -> list[dict] | None:
     """Every (class of part a, class of part b) of the target: its match, log-probability and
     whether it builds; None when perception finds no part or no tool in its box."""
@@ -121,14 +134,7 @@ def combinations(predictor, sample, scene, k: int) -> list[dict] | None:
                 for m, R in enumerate(rotations)
             ]
         )
-        quaternions = Rotation.from_matrix(np.stack(rotations)).as_quat()
-        uv = sample.camera.project(xyz)
-        prediction = Prediction(base.boxes, base.pair, 1.0, uv, quaternions, attach_xyz=xyz)
-        try:
-            plan = make_plan(prediction, sample.parts_depth, sample.camera)
-            built_ok = bool(execute(scene, plan).success)
-        except (PerceptionError, PredictionError):
-            built_ok = False
+        built_ok = builds(sample, scene, base, np.stack(rotations), xyz)
         logps = [float(classes[m][2][choice[m]]) for m in (0, 1)]
         overall, levels = match(built, reference)
         out.append({"classes": choice, "match": overall, "match_levels": levels,
