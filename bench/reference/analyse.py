@@ -9,7 +9,8 @@ has no detection at IoU >= 0.5, so no pair can be right), or `wrong pair` (both 
 were detected but another pair scored higher). With the simulation's report (`recipe.sh sim`
 writes `table2.json`, and its build pictures with `--pictures`), the correct ones are split
 again by what the simulation made of them: `built`, `not built` (the plan was executed and the
-tool came out wrong: the geometry failed) or `no plan` (perception found no part in a box).
+tool came out wrong: the geometry failed) or `no plan` (perception found no part in a box),
+and every run's builds are counted by the reference tool's family.
 """
 
 from __future__ import annotations
@@ -151,12 +152,17 @@ def main() -> None:
         counts: Counter = Counter()
         in_sim: Counter = Counter()
         by_parts: dict[str, Counter] = {}
+        built_by_family: dict[str, Counter] = {}  # samples and builds of each tool family
         for sample in samples:
             prediction = model.predict_sample(sample).prediction
             kind = outcome(score_sample(prediction, sample))
             counts[kind] += 1
             by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
             sim = sims.get((v, sample.scene_index))
+            if sim is not None:
+                family = built_by_family.setdefault(sample.tool.family, Counter())
+                family["samples"] += 1
+                family["built"] += bool(sim.get("success"))
             if kind == "correct" and sim is not None:
                 built = sim_outcome(sim)
                 in_sim[built] += 1
@@ -170,6 +176,7 @@ def main() -> None:
         }
         if sims:
             summary[v]["correct_in_sim"] = {k: in_sim[k] for k in SIM_OUTCOMES}
+            summary[v]["built_by_family"] = {f: dict(c) for f, c in sorted(built_by_family.items())}
         print(PAPER_NAMES[v], summary[v]["outcomes"], summary[v].get("correct_in_sim", ""))
     (args.out / "failures.json").write_text(json.dumps(summary, indent=2) + "\n")
     rows = drawn["wrong pair"] + drawn["part missed"]

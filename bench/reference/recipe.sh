@@ -5,7 +5,7 @@
 #   bench/reference/recipe.sh data            # train 10,000 (TRAIN_N=...) / val 100 / test 500
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
-#   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) again with seeds 1 and 2
+#   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) with seeds 0, 1, 2 (SEED_STEPS)
 #   bench/reference/recipe.sh eval            # Table I  -> $REF/table1{,_gt}.{json,md}
 #   bench/reference/recipe.sh sim             # Table II -> $REF/table2.{json,md}
 #   bench/reference/recipe.sh ship            # the best variant -> datasets/checkpoints/
@@ -23,7 +23,10 @@ REF=${REF:-runs/reference}
 STEPS=${STEPS:-6000}
 TRAIN_N=${TRAIN_N:-10000}
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
-SEEDS=${SEEDS:-"1 2"}
+# the seed study trains TC-GRCNN(SR) anew with each seed for SEED_STEPS, shorter than the
+# variants' runs on a 2-core machine; seed 0 is trained again so that all three stop alike
+SEEDS=${SEEDS:-"0 1 2"}
+SEED_STEPS=${SEED_STEPS:-1500}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
 # AdamW with a cosine schedule rather than the paper's constant SGD (momentum 0.9, lr 0.001):
 # from scratch and with 1/60 of the paper's 120,000 steps it learns faster (docs/model.md)
@@ -49,12 +52,11 @@ train)
     wait
     ;;
 seeds)
-    # the spread between seeds that the ablation's differences are read against; seed 0 is
-    # the train stage's tc-grcnn-sr
+    # the spread between seeds that the ablation's differences are read against
     for s in $SEEDS; do
         OMP_NUM_THREADS=1 "$BIN/tcmodel" train --shards "$REF/data/train" \
-            --out "$REF/tc-grcnn-sr-seed$s" --variant tc-grcnn-sr --seed "$s" "${TRAIN[@]}" "$@" \
-            > "$REF/tc-grcnn-sr-seed$s.log" 2>&1 &
+            --out "$REF/tc-grcnn-sr-seed$s" --variant tc-grcnn-sr --seed "$s" "${TRAIN[@]}" \
+            --steps "$SEED_STEPS" "$@" > "$REF/tc-grcnn-sr-seed$s.log" 2>&1 &
     done
     wait
     ;;
@@ -63,7 +65,7 @@ eval)
     # and the seed study's runs the same two ways
     ckpts=()
     for v in $VARIANTS; do ckpts+=("$REF/$v/last.pt"); done
-    seeds=("$REF/tc-grcnn-sr/last.pt")
+    seeds=()
     for s in $SEEDS; do seeds+=("$REF/tc-grcnn-sr-seed$s/last.pt"); done
     [ -f "${seeds[-1]}" ] || seeds=()  # the seeds stage not run: no seed study
     for gt in "" _gt; do

@@ -172,6 +172,21 @@ def outcomes(failures: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
+def built_by_family(failures: dict) -> str:
+    """Each run's simulated builds per tool family (analyse.py counts them from table2.json)."""
+    runs = [v for v in ORDER if "built_by_family" in failures.get(v, {})]
+    if not runs:
+        return ""
+    families = sorted({f for v in runs for f in failures[v]["built_by_family"]})
+    rows = ["| tool family | samples | " + " | ".join(PAPER_NAMES[v] for v in runs) + " |"]
+    rows.append("|" + "---|" * (2 + len(runs)))
+    for f in families:
+        counts = [failures[v]["built_by_family"].get(f, {}) for v in runs]
+        n = max(c.get("samples", 0) for c in counts)
+        rows.append(f"| {f} | {n} | " + " | ".join(str(c.get("built", 0)) for c in counts) + " |")
+    return "\n".join(rows) + "\n"
+
+
 def by_run(reports: list[dict]) -> dict[str, dict]:
     """Reports keyed by their run's folder name (a run may be in table1 and in seeds)."""
     return {Path(r["ckpt"]).parent.name: r for r in reports}
@@ -243,7 +258,10 @@ def main() -> None:
     print("## ATS by tool family\n\n" + breakdown(reports, "by_family"))
     failures = args.figures / "failures.json"
     if failures.exists():
-        print("## Outcomes\n\n" + outcomes(json.loads(failures.read_text())))
+        analysis = json.loads(failures.read_text())
+        print("## Outcomes\n\n" + outcomes(analysis))
+        if built := built_by_family(analysis):
+            print("## Built in simulation, by tool family\n\n" + built)
 
 
 if __name__ == "__main__":
