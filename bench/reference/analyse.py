@@ -153,10 +153,13 @@ def main() -> None:
         in_sim: Counter = Counter()
         by_parts: dict[str, Counter] = {}
         built_by_family: dict[str, Counter] = {}  # samples and builds of each tool family
+        correct_scenes: list[int] = []  # for tables.py's paired comparison of the variants
         for sample in samples:
             prediction = model.predict_sample(sample).prediction
             kind = outcome(score_sample(prediction, sample))
             counts[kind] += 1
+            if kind == "correct":
+                correct_scenes.append(sample.scene_index)
             by_parts.setdefault(str(len(sample.parts)), Counter())[kind] += 1
             sim = sims.get((v, sample.scene_index))
             if sim is not None:
@@ -173,6 +176,7 @@ def main() -> None:
         summary[v] = {
             "outcomes": {k: counts[k] for k in OUTCOMES},
             "by_parts": {n: {k: c[k] for k in OUTCOMES} for n, c in sorted(by_parts.items())},
+            "correct_scenes": correct_scenes,
         }
         if sims:
             summary[v]["correct_in_sim"] = {k: in_sim[k] for k in SIM_OUTCOMES}

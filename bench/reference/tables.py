@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from itertools import combinations
 from pathlib import Path
 
+from scipy.stats import binomtest
 from tcmodel.config import PAPER_NAMES
 from tcmodel.evaluate import number as num
 from tcmodel.evaluate import percent as pct
@@ -187,6 +189,23 @@ def built_by_family(failures: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
+def paired(failures: dict) -> str:
+    """Every two variants on the same test samples: where one picks the right pair and the other
+    does not, and the sign test's two-sided p of those discordant samples. Paired on the same
+    samples, a difference in ATS is read against its own noise, not only the seeds' spread."""
+    runs = [v for v in ORDER if "correct_scenes" in failures.get(v, {})]
+    rows = ["| variants (a, b) | both right | only a | only b | sign test p |", "|" + "---|" * 5]
+    for a, b in combinations(runs, 2):
+        right_a, right_b = set(failures[a]["correct_scenes"]), set(failures[b]["correct_scenes"])
+        only_a, only_b = len(right_a - right_b), len(right_b - right_a)
+        p = binomtest(only_a, only_a + only_b).pvalue if only_a + only_b else 1.0
+        rows.append(
+            f"| {PAPER_NAMES[a]}, {PAPER_NAMES[b]} | {len(right_a & right_b)} | {only_a} "
+            f"| {only_b} | {p:.2f} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
 def by_run(reports: list[dict]) -> dict[str, dict]:
     """Reports keyed by their run's folder name (a run may be in table1 and in seeds)."""
     return {Path(r["ckpt"]).parent.name: r for r in reports}
@@ -260,6 +279,7 @@ def main() -> None:
     if failures.exists():
         analysis = json.loads(failures.read_text())
         print("## Outcomes\n\n" + outcomes(analysis))
+        print("## The variants paired on the same samples (ATS)\n\n" + paired(analysis))
         if built := built_by_family(analysis):
             print("## Built in simulation, by tool family\n\n" + built)
 
