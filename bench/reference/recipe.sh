@@ -67,7 +67,8 @@ eval)
     for v in $VARIANTS; do ckpts+=("$REF/$v/last.pt"); done
     seeds=()
     for s in $SEEDS; do seeds+=("$REF/tc-grcnn-sr-seed$s/last.pt"); done
-    [ -f "${seeds[-1]}" ] || seeds=()  # the seeds stage not run: no seed study
+    # the seeds stage not run (or SEEDS=""): no seed study
+    [ ${#seeds[@]} -gt 0 ] && [ -f "${seeds[-1]}" ] || seeds=()
     for gt in "" _gt; do
         flag=()
         [ -n "$gt" ] && flag=(--gt-boxes)

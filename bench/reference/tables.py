@@ -189,20 +189,23 @@ def built_by_family(failures: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
-def paired(failures: dict) -> str:
-    """Every two variants on the same test samples: where one picks the right pair and the other
-    does not, and the sign test's two-sided p of those discordant samples. Paired on the same
-    samples, a difference in ATS is read against its own noise, not only the seeds' spread."""
-    runs = [v for v in ORDER if "correct_scenes" in failures.get(v, {})]
-    rows = ["| variants (a, b) | both right | only a | only b | sign test p |", "|" + "---|" * 5]
+def paired(sets: dict[str, set[int]], what: str) -> str:
+    """Every two variants on the same test samples (`sets`: each variant's scene indices where
+    it got `what` right): where both did, where only one, and the sign test's two-sided p of
+    the samples only one got. Paired on the same samples, a difference is read against its own
+    noise, not only the seeds' spread."""
+    runs = [v for v in ORDER if v in sets]
+    if len(runs) < 2:
+        return ""
+    rows = [f"| variants (a, b) | both {what} | only a | only b | sign test p |", "|" + "---|" * 5]
     for a, b in combinations(runs, 2):
-        right_a, right_b = set(failures[a]["correct_scenes"]), set(failures[b]["correct_scenes"])
-        only_a, only_b = len(right_a - right_b), len(right_b - right_a)
+        only_a, only_b = len(sets[a] - sets[b]), len(sets[b] - sets[a])
         p = binomtest(only_a, only_a + only_b).pvalue if only_a + only_b else 1.0
         rows.append(
-            f"| {PAPER_NAMES[a]}, {PAPER_NAMES[b]} | {len(right_a & right_b)} | {only_a} "
+            f"| {PAPER_NAMES[a]}, {PAPER_NAMES[b]} | {len(sets[a] & sets[b])} | {only_a} "
             f"| {only_b} | {p:.2f} |"
         )
+    rows.append(f"\n{len(set().union(*(sets[v] for v in runs)))} samples {what} by at least one.")
     return "\n".join(rows) + "\n"
 
 
@@ -260,6 +263,15 @@ def main() -> None:
     sims = (read("table2.json") or {"runs": []})["runs"]
     if sims:
         print("## Table II\n\n" + table2(sims))
+        built = {
+            Path(r["source"]).parent.name: {
+                row["scene_index"] for row in r["samples"] if row.get("success")
+            }
+            for r in sims
+            if r["source"] != "oracle"
+        }
+        if table := paired(built, "built"):
+            print("## The variants paired on the same samples: built in simulation\n\n" + table)
     seeds, seeds_gt = read("seeds.json"), read("seeds_gt.json")
     if seeds is not None and seeds_gt is not None:
         print("## Seed study\n\n" + seed_study(seeds, seeds_gt, sims))
@@ -279,7 +291,9 @@ def main() -> None:
     if failures.exists():
         analysis = json.loads(failures.read_text())
         print("## Outcomes\n\n" + outcomes(analysis))
-        print("## The variants paired on the same samples (ATS)\n\n" + paired(analysis))
+        right = {v: set(r["correct_scenes"]) for v, r in analysis.items() if "correct_scenes" in r}
+        if table := paired(right, "right"):
+            print("## The variants paired on the same samples: the right pair\n\n" + table)
         if built := built_by_family(analysis):
             print("## Built in simulation, by tool family\n\n" + built)
 
