@@ -5,7 +5,13 @@ validation, test), so that a fit takes minutes and the model's forward runs once
 from __future__ import annotations
 
 import argparse
+import time
+from collections.abc import Iterator
 from typing import Any
+
+import torch
+from tcgen.shards import ShardReader
+from tcrobot.trials import tasks_of
 
 
 def cache_and_fit(description: str) -> tuple[argparse.ArgumentParser, Any, ...]:
@@ -24,3 +30,22 @@ def cache_and_fit(description: str) -> tuple[argparse.ArgumentParser, Any, ...]:
     fit.add_argument("--test", required=True)
     fit.add_argument("--seed", type=int, default=0)
     return ap, sub, cache, fit
+
+
+def on_labels_boxes(
+    predictor: Any, shards: str, limit: int
+) -> Iterator[tuple[int, Any, Any, list[int]]]:
+    """Each sample's task number, the sample, the model's outputs on the labels' boxes and the
+    target parts' positions among the sample's parts, in target order; progress every 100."""
+    readers: dict[str, ShardReader] = {}
+    start = time.perf_counter()
+    for n, (shard, k) in enumerate(tasks_of(shards, limit)):
+        s = readers.setdefault(shard, ShardReader(shard))[k]
+        with torch.no_grad():
+            out, _ = predictor.outputs(
+                s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
+            )
+        position = {p.index: j for j, p in enumerate(s.parts)}
+        yield n, s, out, [position[i] for i in s.target.parts]
+        if (n + 1) % 100 == 0:
+            print(f"{n + 1} samples ({time.perf_counter() - start:.0f} s)", flush=True)

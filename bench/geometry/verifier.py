@@ -16,17 +16,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 
 import numpy as np
 import torch
 from hypotheses import top_classes
 from scipy.spatial.transform import Rotation
-from tcgen.shards import ShardReader
 from tcmodel.metrics import nearest_label
 from tcmodel.predict import load
 from tcrobot.trials import tasks_of
-from two_stage import cache_and_fit
+from two_stage import cache_and_fit, on_labels_boxes
 
 K = 3  # hypotheses per part
 GOOD_DEG = 30.0
@@ -35,18 +33,9 @@ GOOD_DEG = 30.0
 def cache(a: argparse.Namespace) -> None:
     predictor = load(a.ckpt)
     rows: dict[str, list] = {k: [] for k in ("e_parts", "e_tool", "M", "logp", "rot", "task")}
-    readers: dict[str, ShardReader] = {}
-    start = time.perf_counter()
-    for n, (shard, k) in enumerate(tasks_of(a.shards, a.limit)):
-        s = readers.setdefault(shard, ShardReader(shard))[k]
-        with torch.no_grad():
-            out, _ = predictor.outputs(
-                s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
-            )
+    for n, s, out, order in on_labels_boxes(predictor, a.shards, a.limit):
         poses, tool = out.objects.part_poses, out.objects.tool_poses
         R_tool = out.objects.tool_rotations[0].double().numpy()
-        position = {p.index: j for j, p in enumerate(s.parts)}
-        order = [position[i] for i in s.target.parts]
         hyps = [top_classes(poses, j, K) for j in order]
         rot = np.zeros((K, K, 2))
         for i in range(K):
@@ -69,8 +58,6 @@ def cache(a: argparse.Namespace) -> None:
         rows["logp"].append([hyps[m][2] for m in range(2)])
         rows["rot"].append(rot)
         rows["task"].append(n)
-        if (n + 1) % 100 == 0:
-            print(f"{n + 1} samples ({time.perf_counter() - start:.0f} s)", flush=True)
     np.savez_compressed(a.out, **{k: np.asarray(v, np.float32) for k, v in rows.items()})
 
 
