@@ -18,6 +18,7 @@ import argparse
 import json
 
 import torch
+from two_stage import right_ones_nll
 
 FEATURES = {
     "logp": lambda c: c["logp_parts"],
@@ -51,8 +52,7 @@ def fit(X: list[torch.Tensor], y: list[torch.Tensor], l2: float = 1e-3) -> torch
     def loss() -> torch.Tensor:
         opt.zero_grad()
         s = score((Xs - mean) / std).squeeze(-1)
-        building = torch.logsumexp(s.masked_fill(~ys, -1e9), 1)
-        value = (torch.logsumexp(s, 1) - building).mean() + l2 * score.weight.square().sum()
+        value = right_ones_nll(s, ys) + l2 * score.weight.square().sum()
         value.backward()
         return value
 

@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from tcmodel.metrics import nearest_label
 from tcmodel.model.geometry import CROP, CropNet
 from tcmodel.predict import load
-from two_stage import cache_and_fit, on_labels_boxes
+from two_stage import cache_and_fit, on_labels_boxes, right_ones_nll
 
 TURNS = Rotation.create_group("O").as_matrix()  # (24, 3, 3)
 HALF_Z = np.diag([-1.0, -1.0, 1.0])  # a heading's other way
@@ -80,7 +80,7 @@ def cache(a: argparse.Namespace) -> None:
     predictor = load(a.ckpt)
     geometry = predictor.model.geometry
     seen = recorded_maps(geometry)
-    keys = ("part", "tool", "err", "hyp", "logp", "role", "task")
+    keys = ("part", "tool", "err", "hyp", "logp", "task")
     rows: dict[str, list] = {k: [] for k in keys}
     for n, s, out, order in on_labels_boxes(predictor, a.shards, a.limit):
         poses, tool = out.objects.part_poses, out.objects.tool_poses
@@ -107,7 +107,6 @@ def cache(a: argparse.Namespace) -> None:
         rows["logp"].append([t[2] for t in tops])
         rows["part"].append(to_crop(seen["parts"][order]))
         rows["tool"].append(to_crop(seen["tool"])[0])
-        rows["role"].append([0, 1])
         rows["task"].append(n)
     arrays = {k: np.asarray(v) for k, v in rows.items()}
     np.savez_compressed(a.out, levels=geometry.levels.numpy(), **arrays)
@@ -123,7 +122,7 @@ def flat(path: str) -> dict[str, torch.Tensor]:
             np.stack([d["part"].reshape(-1, CROP, CROP), np.repeat(d["tool"], 2, 0)], 1),
             dtype=torch.float32,
         ),
-        "role": torch.tensor(d["role"].reshape(-1)),
+        "role": torch.arange(2 * n) % 2,  # the target's first part, then its second
         "err": torch.tensor(d["err"].reshape(2 * n, -1), dtype=torch.float32),
         "hyp": torch.tensor(d["hyp"].reshape(2 * n, -1)),
         "logp": torch.tensor(d["logp"].reshape(2 * n, -1), dtype=torch.float32),
@@ -204,8 +203,7 @@ def fit(a: argparse.Namespace) -> None:
             logits = net(maps, tr["role"][batch])
             good = err < GOOD_DEG
             keep = good.any(1)  # the probability of the right turns, together
-            s, y = logits[keep], good[keep]
-            loss = (torch.logsumexp(s, 1) - torch.logsumexp(s.masked_fill(~y, -1e9), 1)).mean()
+            loss = right_ones_nll(logits[keep], good[keep])
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -49,3 +49,11 @@ def on_labels_boxes(
         yield n, s, out, [position[i] for i in s.target.parts]
         if (n + 1) % 100 == 0:
             print(f"{n + 1} samples ({time.perf_counter() - start:.0f} s)", flush=True)
+
+
+def right_ones_nll(scores: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """The mean over rows of -log of the softmax's probability of the row's right choices
+    together (`right` a boolean mask like `scores`): with several right answers, none is forced
+    above the others. Rows with no right choice are the caller's to drop."""
+    chosen = torch.logsumexp(scores.masked_fill(~right, -1e9), 1)
+    return (torch.logsumexp(scores, 1) - chosen).mean()

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from tcmodel.metrics import nearest_label
 from tcmodel.predict import load
 from tcrobot.trials import tasks_of
-from two_stage import cache_and_fit, on_labels_boxes
+from two_stage import cache_and_fit, on_labels_boxes, right_ones_nll
 
 K = 3  # hypotheses per part
 GOOD_DEG = 30.0
@@ -122,8 +122,7 @@ def fit(a: argparse.Namespace) -> None:
             s = net((Xtr[batch] - mean) / std).reshape(-1, K)
             y = Ytr[batch].reshape(-1, K)
             keep = y.any(1)  # the probability of the good hypotheses, together
-            s, y = s[keep], y[keep]
-            loss = (torch.logsumexp(s, 1) - torch.logsumexp(s.masked_fill(~y, -1e9), 1)).mean()
+            loss = right_ones_nll(s[keep], y[keep])
             opt.zero_grad()
             loss.backward()
             opt.step()
