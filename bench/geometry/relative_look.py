@@ -8,10 +8,17 @@ surface the tool shows where the part sits, or its other side, is then a compari
 both depth images show. Labels: every turn's rotation error against the label (symmetry-aware,
 the other part at the branch's top class), a turn within 30 degrees being right.
 
+Two probes of what hides the face use the same caches: `--alone` asks for the part's own pose
+(the turn from its heading-aligned frame into its axes, scored with the labels' tool rotation)
+from its map alone, and `--underside` adds the part seen from below the table (`underside.py`),
+the side a part lies on, which no view from above shows.
+
     # per sample on the labels' boxes: both maps of each target part and every turn's error
-    .venv/bin/python bench/geometry/relative_look.py cache --ckpt C --shards S --limit N --out F.npz
+    .venv/bin/python bench/geometry/relative_look.py cache --ckpt C --shards S --limit N \
+        --out F.npz [--underside]
     # fit on one cache (early-stopped on another), score on a third, against the branch
-    .venv/bin/python bench/geometry/relative_look.py fit --train A.npz --val B.npz --test C.npz
+    .venv/bin/python bench/geometry/relative_look.py fit --train A.npz --val B.npz --test C.npz \
+        [--alone] [--underside]
 """
 
 from __future__ import annotations
@@ -23,10 +30,13 @@ import torch
 import torch.nn.functional as F
 from hypotheses import top_classes
 from scipy.spatial.transform import Rotation
+from tcgen.shards import ShardReader
 from tcmodel.metrics import nearest_label
 from tcmodel.model.geometry import CROP, CropNet
 from tcmodel.predict import load
+from tcrobot.trials import tasks_of
 from two_stage import cache_and_fit, on_labels_boxes, right_ones_nll
+from underside import config_of, underside_maps, underside_points
 
 TURNS = Rotation.create_group("O").as_matrix()  # (24, 3, 3)
 HALF_Z = np.diag([-1.0, -1.0, 1.0])  # a heading's other way
@@ -80,10 +90,30 @@ def cache(a: argparse.Namespace) -> None:
     predictor = load(a.ckpt)
     geometry = predictor.model.geometry
     seen = recorded_maps(geometry)
-    keys = ("part", "tool", "err", "hyp", "logp", "task")
+    keys = ("part", "tool", "err", "hyp", "logp", "task", "err_abs", "hyp_abs")
+    keys += ("under",) if a.underside else ()
     rows: dict[str, list] = {k: [] for k in keys}
+    shard_of = [shard for shard, _ in tasks_of(a.shards, a.limit)]
+    configs = {p: config_of(ShardReader(p).metadata) for p in set(shard_of)}
+    differ = 0
     for n, s, out, order in on_labels_boxes(predictor, a.shards, a.limit):
         poses, tool = out.objects.part_poses, out.objects.tool_poses
+        if a.underside:  # the scene made again and seen from below
+            points = underside_points(
+                configs[shard_of[n]], s.job_seed, s.scene_index, s.parts_depth
+            )
+            if points is None:  # not the sample's scene (another generator): left out
+                differ += 1
+                continue
+            under = underside_maps(
+                points,
+                poses.frames[order].double().numpy(),
+                poses.centres[order].double().numpy(),
+                geometry.part_side,
+                CROP,
+            )
+            under[:, 0] /= geometry.depth_scale
+            rows["under"].append(under.astype(np.float16))
         R_tool = out.objects.tool_rotations[0].double().numpy()
         tool_frame = tool.frames[0].double().numpy()
         parts = [s.parts[m] for m in order]
@@ -104,27 +134,50 @@ def cache(a: argparse.Namespace) -> None:
                 for m in range(2)
             ]
         )
+        # the part alone: the turn from its heading-aligned frame into its own (the tool's) axes,
+        # scored with the labels' tool rotation, so that only the part's pose is asked for
+        R_label = Rotation.from_quat(s.tool.pose.orientation).as_matrix()
+        top_abs = [R_label @ hyps[m][0].T for m in range(2)]
+        rows["err_abs"].append(
+            [
+                [error(s, parts, top_abs, m, R_label @ T @ frames[m].T) for T in TURNS]
+                for m in range(2)
+            ]
+        )
+        rows["hyp_abs"].append(
+            [[turn_index(hyps[m][h].T @ frames[m]) for h in range(K)] for m in range(2)]
+        )
         rows["logp"].append([t[2] for t in tops])
         rows["part"].append(to_crop(seen["parts"][order]))
         rows["tool"].append(to_crop(seen["tool"])[0])
         rows["task"].append(n)
     arrays = {k: np.asarray(v) for k, v in rows.items()}
+    if a.underside:
+        print(f"{differ} samples left out: their scene made again is not the shard's")
     np.savez_compressed(a.out, levels=geometry.levels.numpy(), **arrays)
 
 
-def flat(path: str) -> dict[str, torch.Tensor]:
-    """A cache's parts, one row each: maps (n, 2, CROP, CROP), role, each turn's error (n, 24),
-    the branch's hypotheses as turns (n, K), and the sample's task number."""
+def flat(path: str, underside: bool = False, alone: bool = False) -> dict[str, torch.Tensor]:
+    """A cache's parts, one row each: maps (n, 2, CROP, CROP) (the part's and the tool's; the
+    part's alone (n, 1, CROP, CROP) with `alone`), role, each turn's error (n, 24), the branch's
+    hypotheses as turns (n, K), the sample's task number, and with `underside` the part's
+    underside map and where it was seen (n, 2, CROP, CROP). With `alone` the turns are the
+    part's own pose, scored with the labels' tool rotation."""
     d = np.load(path)
     n = len(d["task"])
-    return {
-        "maps": torch.tensor(
-            np.stack([d["part"].reshape(-1, CROP, CROP), np.repeat(d["tool"], 2, 0)], 1),
-            dtype=torch.float32,
-        ),
+    for key, flag, want in (("under", underside, "--underside"), ("err_abs", alone, "")):
+        if flag and key not in d:
+            raise SystemExit(f"{path} has no {key!r}: cache it again {want}".rstrip())
+    extra = {}
+    if underside:
+        extra["under"] = torch.tensor(d["under"].reshape(-1, 2, CROP, CROP), dtype=torch.float32)
+    maps = [d["part"].reshape(-1, CROP, CROP)] + ([] if alone else [np.repeat(d["tool"], 2, 0)])
+    suffix = "_abs" if alone else ""
+    return extra | {
+        "maps": torch.tensor(np.stack(maps, 1), dtype=torch.float32),
         "role": torch.arange(2 * n) % 2,  # the target's first part, then its second
-        "err": torch.tensor(d["err"].reshape(2 * n, -1), dtype=torch.float32),
-        "hyp": torch.tensor(d["hyp"].reshape(2 * n, -1)),
+        "err": torch.tensor(d["err" + suffix].reshape(2 * n, -1), dtype=torch.float32),
+        "hyp": torch.tensor(d["hyp" + suffix].reshape(2 * n, -1)),
         "logp": torch.tensor(d["logp"].reshape(2 * n, -1), dtype=torch.float32),
         "task": torch.tensor(np.repeat(d["task"], 2)),
         "levels": torch.tensor(d["levels"], dtype=torch.float32),
@@ -132,34 +185,40 @@ def flat(path: str) -> dict[str, torch.Tensor]:
 
 
 class RelativeLook(torch.nn.Module):
-    """Both height maps and their "higher than" masks, and the part's role -> 24 turn logits."""
+    """Both height maps and their "higher than" masks (and `extra` channels read as they are:
+    the part's underside), and the part's role -> 24 turn logits."""
 
-    def __init__(self, levels: torch.Tensor, width: int) -> None:
+    def __init__(self, levels: torch.Tensor, width: int, maps: int = 2, extra: int = 0) -> None:
         super().__init__()
         self.register_buffer("levels", levels.view(1, 1, -1, 1, 1))
-        self.net = CropNet(24 * 2, "batch", width=width, channels=2 * (1 + len(levels)))
+        channels = maps * (1 + len(levels)) + extra
+        self.net = CropNet(24 * 2, "batch", width=width, channels=channels)
 
-    def forward(self, maps: torch.Tensor, role: torch.Tensor) -> torch.Tensor:
+    def forward(self, maps: torch.Tensor, role: torch.Tensor, extra=None) -> torch.Tensor:
         masks = (maps[:, :, None] > self.levels).flatten(1, 2).to(maps)
-        logits = self.net(torch.cat([maps, masks], 1)).view(len(maps), 2, 24)
+        inputs = [maps, masks] if extra is None else [maps, masks, extra]
+        logits = self.net(torch.cat(inputs, 1)).view(len(maps), 2, 24)
         return logits[torch.arange(len(maps)), role]
 
 
-def flipped(maps: torch.Tensor, err: torch.Tensor, part: torch.Tensor, tool: torch.Tensor):
-    """The maps with the part's and/or the tool's turned a half turn, and the errors moved to
-    the turns that name the same rotation."""
+def flipped(maps, err, part: torch.Tensor, tool: torch.Tensor, under=None):
+    """The maps with the part's (and its underside's) and/or the tool's turned a half turn, and
+    the errors moved to the turns that name the same rotation."""
     maps = maps.clone()
     err = err.clone()
-    for which, flips, table in ((0, part, PART_FLIP), (1, tool, TOOL_FLIP)):
+    for which, flips, table in ((0, part, PART_FLIP), (1, tool, TOOL_FLIP))[: maps.shape[1]]:
         maps[flips, which] = maps[flips, which].flip(-1, -2)
         err[flips] = err[flips][:, np.argsort(table)]
-    return maps, err
+    if under is not None:
+        under = under.clone()
+        under[part] = under[part].flip(-1, -2)
+    return maps, err, under
 
 
 def fit(a: argparse.Namespace) -> None:
     torch.manual_seed(a.seed)
-    tr, va, te = (flat(p) for p in (a.train, a.val, a.test))
-    net = RelativeLook(tr["levels"], a.width)
+    tr, va, te = (flat(p, a.underside, a.alone) for p in (a.train, a.val, a.test))
+    net = RelativeLook(tr["levels"], a.width, tr["maps"].shape[1], 2 if a.underside else 0)
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-2)
     steps = a.epochs * -(-len(tr["maps"]) // a.batch)  # batches of a.batch, the last short
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, a.lr, total_steps=steps)
@@ -167,9 +226,9 @@ def fit(a: argparse.Namespace) -> None:
     def logits_of(d: dict) -> torch.Tensor:
         net.eval()
         with torch.no_grad():
-            logits = torch.cat(
-                [net(m, r) for m, r in zip(d["maps"].split(256), d["role"].split(256), strict=True)]
-            )
+            chunks = [d[k].split(256) for k in ("maps", "role")]
+            unders = d["under"].split(256) if "under" in d else [None] * len(chunks[0])
+            logits = torch.cat([net(*mr, u) for *mr, u in zip(*chunks, unders, strict=True)])
         net.train()
         return logits.log_softmax(1)
 
@@ -199,8 +258,9 @@ def fit(a: argparse.Namespace) -> None:
     for epoch in range(a.epochs):
         for batch in torch.randperm(len(tr["maps"])).split(a.batch):
             flips = torch.rand(2, len(batch)) < 0.5
-            maps, err = flipped(tr["maps"][batch], tr["err"][batch], *flips)
-            logits = net(maps, tr["role"][batch])
+            under = tr["under"][batch] if "under" in tr else None
+            maps, err, under = flipped(tr["maps"][batch], tr["err"][batch], *flips, under)
+            logits = net(maps, tr["role"][batch], under)
             good = err < GOOD_DEG
             keep = good.any(1)  # the probability of the right turns, together
             loss = right_ones_nll(logits[keep], good[keep])
@@ -226,11 +286,18 @@ def fit(a: argparse.Namespace) -> None:
 
 
 def main() -> None:
-    ap, _, _, f = cache_and_fit(__doc__.split("\n\n")[0])
+    ap, _, c, f = cache_and_fit(__doc__.split("\n\n")[0])
+    c.add_argument(
+        "--underside", action="store_true", help="also each target part's map seen from below"
+    )
     f.add_argument("--epochs", type=int, default=20)
     f.add_argument("--batch", type=int, default=64)
     f.add_argument("--lr", type=float, default=2e-3)
     f.add_argument("--width", type=int, default=32)
+    f.add_argument("--underside", action="store_true", help="the part's underside maps as well")
+    f.add_argument(
+        "--alone", action="store_true", help="the part's own pose from its maps alone, no tool"
+    )
     a = ap.parse_args()
     torch.set_num_threads(1)
     cache(a) if a.command == "cache" else fit(a)
