@@ -218,6 +218,8 @@ def flipped(maps, err, part: torch.Tensor, tool: torch.Tensor, under=None):
 def fit(a: argparse.Namespace) -> None:
     torch.manual_seed(a.seed)
     tr, va, te = (flat(p, a.underside, a.alone) for p in (a.train, a.val, a.test))
+    if a.train_parts:  # the first of them, for a curve of accuracy against training parts
+        tr = {k: v if k == "levels" else v[: a.train_parts] for k, v in tr.items()}
     net = RelativeLook(tr["levels"], a.width, tr["maps"].shape[1], 2 if a.underside else 0)
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-2)
     steps = a.epochs * -(-len(tr["maps"]) // a.batch)  # batches of a.batch, the last short
@@ -295,6 +297,7 @@ def main() -> None:
     f.add_argument("--lr", type=float, default=2e-3)
     f.add_argument("--width", type=int, default=32)
     f.add_argument("--underside", action="store_true", help="the part's underside maps as well")
+    f.add_argument("--train-parts", type=int, default=0, help="train on the first N parts only")
     f.add_argument(
         "--alone", action="store_true", help="the part's own pose from its maps alone, no tool"
     )
