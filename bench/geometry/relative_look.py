@@ -30,13 +30,14 @@ import torch
 import torch.nn.functional as F
 from hypotheses import top_classes
 from scipy.spatial.transform import Rotation
+from tcgen.config import GeneratorConfig
 from tcgen.shards import ShardReader
 from tcmodel.metrics import nearest_label
 from tcmodel.model.geometry import CROP, CropNet
 from tcmodel.predict import load
 from tcrobot.trials import tasks_of
 from two_stage import cache_and_fit, on_labels_boxes, right_ones_nll
-from underside import config_of, underside_maps, underside_points
+from underside import underside_maps, underside_points
 
 TURNS = Rotation.create_group("O").as_matrix()  # (24, 3, 3)
 HALF_Z = np.diag([-1.0, -1.0, 1.0])  # a heading's other way
@@ -94,10 +95,13 @@ def cache(a: argparse.Namespace) -> None:
     keys += ("under",) if a.underside else ()
     rows: dict[str, list] = {k: [] for k in keys}
     shard_of = [shard for shard, _ in tasks_of(a.shards, a.limit)]
-    configs = {p: config_of(ShardReader(p).metadata) for p in set(shard_of)}
+    configs = {
+        p: GeneratorConfig.from_dict(ShardReader(p).metadata["config"]) for p in set(shard_of)
+    }
     differ = 0
     for n, s, out, order in on_labels_boxes(predictor, a.shards, a.limit):
         poses, tool = out.objects.part_poses, out.objects.tool_poses
+        frames = poses.frames[order].double().numpy()
         if a.underside:  # the scene made again and seen from below
             points = underside_points(
                 configs[shard_of[n]], s.job_seed, s.scene_index, s.parts_depth
@@ -107,7 +111,7 @@ def cache(a: argparse.Namespace) -> None:
                 continue
             under = underside_maps(
                 points,
-                poses.frames[order].double().numpy(),
+                frames,
                 poses.centres[order].double().numpy(),
                 geometry.part_side,
                 CROP,
@@ -119,7 +123,6 @@ def cache(a: argparse.Namespace) -> None:
         parts = [s.parts[m] for m in order]
         tops = [top_classes(poses, j, K) for j in order]
         hyps = [t[0] for t in tops]
-        frames = [poses.frames[j].double().numpy() for j in order]
         top = [R_tool @ hyps[m][0].T for m in range(2)]
 
         rows["err"].append(

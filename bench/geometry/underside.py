@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from tcgen.config import GeneratorConfig
 from tcgen.generate import generate_scene
-from tcgen.sensing import Mesh, apply_noise, intrinsics, make_renderer
+from tcgen.geometry import apply
+from tcgen.sensing import Mesh, apply_noise, camera_from_config, make_renderer
 from tcgen.sensing.noise import noise_parameters
 from tcgen.tools.base import to_arrays
 
@@ -36,23 +37,15 @@ def underside_points(
     scene = generate_scene(config, job_seed, scene_index)
     if not np.array_equal(scene.sample.parts_depth, parts_depth_mm):
         return None
-    K = intrinsics(config)
-    width, height = config.size
-    below = under_camera(scene.camera_world)
-    below_world = np.linalg.inv(below)
+    below = camera_from_config(config, under_camera(scene.camera_world))
     meshes = []
     for k, (c, T) in enumerate(zip(scene.table.candidates, scene.parts_world, strict=True)):
         vertices, faces = to_arrays(c.solid)
-        cam_obj = below_world @ T
-        meshes.append(Mesh(vertices @ cam_obj[:3, :3].T + cam_obj[:3, 3], faces, k + 1))
-    view = make_renderer(config.renderer).render(meshes, K, width, height)
+        meshes.append(Mesh(apply(below.camera_from_world @ T, vertices), faces, k + 1))
+    view = make_renderer(config.renderer).render(meshes, below.intrinsics, *config.size)
     rng = np.random.default_rng([job_seed, scene_index, 1])
-    depth = apply_noise(view.depth, noise_parameters(config.noise, width), rng)
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    xyz = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], 1)
-    top_from_below = np.linalg.inv(scene.camera_world) @ below
-    return xyz @ top_from_below[:3, :3].T + top_from_below[:3, 3]
+    depth = apply_noise(view.depth, noise_parameters(config.noise, config.size[0]), rng)
+    return scene.sample.camera.to_camera(below.to_world(below.points(depth)[depth > 0]))
 
 
 def underside_maps(
@@ -74,8 +67,3 @@ def underside_maps(
         out[k, 0] = np.where(seen, np.maximum(lowest, 0.0), 0.0).reshape(size, size)
         out[k, 1] = seen.reshape(size, size)
     return out
-
-
-def config_of(metadata: dict) -> GeneratorConfig:
-    """The generator config a shard was written with (its `tcgen` metadata)."""
-    return GeneratorConfig.from_dict(metadata["config"])
