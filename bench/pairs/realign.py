@@ -18,6 +18,30 @@ from tcmodel.data import ShardDataset, collate
 from tcmodel.model import TCGRCNN
 
 
+def with_pair_size(path: str, pair_size: bool) -> tuple[dict, TCGRCNN]:
+    """A whole model's checkpoint and its model, with a new (untrained) pairs' size term when
+    `pair_size` and the checkpoint has none."""
+    saved = read_checkpoint(path)
+    if not pair_size or saved["config"].pair_size:
+        return saved, build_model(saved)
+    saved["config"] = dataclasses.replace(saved["config"], pair_size=True)
+    model = TCGRCNN(saved["config"])
+    missing, unexpected = model.load_state_dict(saved["model"], strict=False)
+    if unexpected or any(not k.startswith("pair_size.") for k in missing):
+        raise SystemExit(f"{path}: missing {missing}, unexpected {unexpected}")
+    saved["model_config"] = saved["config"].to_dict()
+    return saved, model
+
+
+def save_with_record(out: str, saved: dict, model: TCGRCNN, key: str, how: str) -> None:
+    """`model` saved to `out` with `saved`'s config and training record, and under `grafted`'s
+    `key` how its pair was retrained (`tcmodel export` keeps it in model.json beside how the
+    branch was grafted and the earlier retrainings)."""
+    record = {k: saved[k] for k in ("model_config", *TRAINING_RECORD) if k in saved}
+    record["grafted"] = {**record.get("grafted", {}), key: how}
+    save_checkpoint(out, {**record, "model": model.state_dict()})
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--ckpt", required=True, help="a whole model's checkpoint")
@@ -36,16 +60,7 @@ def main() -> None:
     a = p.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(1)
-    saved = read_checkpoint(a.ckpt)
-    if a.pair_size and not saved["config"].pair_size:
-        saved["config"] = dataclasses.replace(saved["config"], pair_size=True)
-        model = TCGRCNN(saved["config"])
-        missing, unexpected = model.load_state_dict(saved["model"], strict=False)
-        if unexpected or any(not k.startswith("pair_size.") for k in missing):
-            raise SystemExit(f"{a.ckpt}: missing {missing}, unexpected {unexpected}")
-        saved["model_config"] = saved["config"].to_dict()
-    else:
-        model = build_model(saved)
+    saved, model = with_pair_size(a.ckpt, a.pair_size)
     cfg = saved["config"]
     model.requires_grad_(False)
     trained = [model.heads, model.pair_shape, *filter(None, [model.pair_size])]
@@ -69,15 +84,15 @@ def main() -> None:
             print(f"step {step} t {took:.0f}s fitness {float(loss.detach()):.3f}", flush=True)
         if step == a.steps or time.monotonic() - start > 60 * a.minutes:
             break
-    record = {k: saved[k] for k in ("model_config", *TRAINING_RECORD) if k in saved}
-    # kept by `tcmodel export` in model.json beside how the branch was grafted
-    record["grafted"] = {
-        **record.get("grafted", {}),
-        "realigned": f"bench/pairs/realign.py: the fitness head and the pairs' shape "
-        f"{'and size terms' if model.pair_size is not None else 'term'} alone, "
+    terms = "and size terms" if model.pair_size is not None else "term"
+    save_with_record(
+        a.out,
+        saved,
+        model,
+        "realigned",
+        f"bench/pairs/realign.py: the fitness head and the pairs' shape {terms} alone, "
         f"{step} steps of batch {a.batch} at lr {a.lr}, seed {a.seed}, on {a.train}",
-    }
-    save_checkpoint(a.out, {**record, "model": model.state_dict()})
+    )
     print(a.out, step, "steps")
 
 

@@ -7,7 +7,17 @@ import math
 import pytest
 import torch
 from tcmodel.config import ConfigError, model_config
-from tcmodel.model.sizes import HIGH, LOW, UNIT, object_sizes
+from tcmodel.model.sizes import (
+    AREA_UNIT,
+    HIGH,
+    LOW,
+    SIZE_DIM,
+    UNIT,
+    VOLUME_UNIT,
+    centre_piece,
+    footprint,
+    object_sizes,
+)
 from tcmodel.model.table import Scene, box_rays, points
 
 K = torch.tensor([[200.0, 0.0, 127.5], [0.0, 200.0, 95.5], [0.0, 0.0, 1.0]])
@@ -66,6 +76,27 @@ def test_a_box_over_bare_table_has_no_size():
     assert object_sizes(view, boxes, owner, centre, torch.zeros(1)).abs().sum() == 0
 
 
+def test_the_footprint_is_the_centre_piece_of_the_map_alone():
+    """An L of two 2 cm high bars at the map's centre and a neighbour that does not touch it: the
+    area and volume are the L's, to the cell; a neighbour joined by a corner alone (not 4-
+    connected) stays out; a map of bare table has none."""
+    cell = 0.01
+    maps = torch.zeros(3, 48, 48)
+    maps[:, 20:24, 10:40] = 0.02  # a 4 x 30 cell bar through the centre
+    maps[:, 24:34, 36:40] = 0.02  # and a 10 x 4 cell leg: an L of 160 cells
+    maps[:, 40:46, 2:8] = 0.05  # a neighbour
+    maps[1, 34, 40] = 0.05  # touching the leg's corner only
+    maps[2] = 0.0
+    area, volume = (footprint(maps, cell) * torch.tensor([AREA_UNIT, VOLUME_UNIT])).unbind(1)
+    torch.testing.assert_close(area[:2], torch.full((2,), 160 * cell**2))
+    torch.testing.assert_close(volume[:2], torch.full((2,), 160 * cell**2 * 0.02))
+    assert float(area[2]) == 0 and float(volume[2]) == 0
+    # the piece nearest the centre wins, wherever the other lies
+    on = torch.zeros(1, 9, 9, dtype=torch.bool)
+    on[0, 0, :] = on[0, 5, 3:6] = True
+    assert centre_piece(on)[0].nonzero().tolist() == [[5, 3], [5, 4], [5, 5]]
+
+
 def test_the_size_term_needs_the_table_frame_branch():
     with pytest.raises(ConfigError, match="pair_size"):
         model_config("tc-grcnn-sr", "tiny", geometry="crop", pair_shape=False, pair_size=True)
@@ -84,9 +115,10 @@ def test_the_fitness_loss_trains_the_size_term_and_old_configs_have_none(generat
     batch = collate([encode(s, cfg.input_size, cfg.depth_scale) for s in generated_samples[:2]])
     out = model(batch.tool, batch.parts, targets=batch.targets, views=batch.views)
     sizes = out.objects.part_poses.sizes
-    assert sizes.shape == (sum(len(b) for b in out.part_boxes), 5)  # hard negatives too
+    assert sizes.shape == (sum(len(b) for b in out.part_boxes), SIZE_DIM)  # hard negatives too
     labelled = sum(len(t["part_boxes"]) for t in batch.targets)
     assert int((sizes[:, 0] > 0).sum()) >= labelled  # every labelled part has a length
+    assert int((sizes[:, 5:] > 0).all(1).sum()) >= labelled  # and an area and a volume
     out.losses["fitness"].backward()
     assert float(model.pair_size.score[-1].weight.grad.abs().sum()) > 0
     old = cfg.to_dict()

@@ -4,7 +4,10 @@ Which two candidates rebuild the tool is mostly a question of sizes, and the can
 the pair choice takes in the target's place are most often parts of other tools (docs/model.md,
 "The pairs' size term"). The shape vectors of the geometry branch
 hold sizes only as well as its 6.7 mm (part) and 10.4 mm (tool) cells and a trained CNN allow;
-the points of a box's pixels give them directly, to a pixel (2 to 4 mm on the table).
+the points of a box's pixels give them directly, to a pixel (2 to 4 mm on the table). The
+fitness is a volumetric IoU, so the target's two parts together fill about the tool's volume,
+which the extents give only as their product: the area and volume under the object's piece of
+its height map give it directly.
 """
 
 from __future__ import annotations
@@ -18,8 +21,10 @@ from .table import Scene
 
 MIN_HEIGHT = 0.005  # m: a pixel higher than this above the table belongs to an object
 LOW, HIGH = 0.05, 0.95  # quantiles that bound an extent, so a stray pixel does not set it
-SIZE_DIM = 5
+EXTENTS = 5  # object_sizes' numbers
+SIZE_DIM = EXTENTS + 2  # and footprint's
 UNIT = 0.1  # m: sizes are given in decimetres, of the order of 1
+AREA_UNIT, VOLUME_UNIT = UNIT**2, UNIT**3 / 10  # of the order of 1 for a tool's part
 
 
 @torch.no_grad()
@@ -27,14 +32,14 @@ def object_sizes(
     view: Scene, boxes: Tensor, owner: Tensor, centres: Tensor, angles: Tensor
 ) -> Tensor:
     """(N, 4) boxes (input pixels) in images `owner` (N,), each with its table point `centres`
-    (N, 3) and heading `angles` (N,) about the table's normal -> (N, SIZE_DIM) in decimetres:
+    (N, 3) and heading `angles` (N,) about the table's normal -> (N, EXTENTS) in decimetres:
     the extent along the heading and across it, the highest and the mean height, and how far
     along the heading the heights' centre of mass lies from the extent's middle (unsigned: the
     heading is known modulo a half turn). A box with no pixel above `MIN_HEIGHT` gets zeros."""
     tables, heights = view.tables, view.heights
     h, w = heights.shape[-2:]
     centred = ((centres - tables.origin[owner])[:, None] @ tables.frames[owner, :, :2])[:, 0]
-    out = torch.zeros(len(boxes), SIZE_DIM, device=boxes.device, dtype=heights.dtype)
+    out = torch.zeros(len(boxes), EXTENTS, device=boxes.device, dtype=heights.dtype)
     q = torch.tensor([LOW, HIGH], device=boxes.device, dtype=heights.dtype)
     rows = zip(owner.tolist(), boxes.tolist(), angles.tolist(), strict=True)
     for k, (o, box, angle) in enumerate(rows):
@@ -60,3 +65,37 @@ def object_sizes(
             ]
         )
     return out / UNIT
+
+
+def centre_piece(on: Tensor) -> Tensor:
+    """(N, c, c) boolean cells -> the 4-connected piece of each that holds its on-cell nearest
+    the centre (none where no cell is on): an object's map also shows its neighbours."""
+    n, c, _ = on.shape
+    offset = torch.arange(c, device=on.device) - (c - 1) / 2
+    far = (offset[:, None] ** 2 + offset[None, :] ** 2).flatten()
+    seed = torch.where(on.flatten(1), far, torch.inf).argmin(1)
+    piece = torch.zeros_like(on).flatten(1)
+    rows = torch.arange(n, device=on.device)
+    piece[rows, seed] = on.flatten(1)[rows, seed]
+    piece = piece.view_as(on)
+    while True:
+        grown = piece.clone()
+        grown[:, 1:] |= piece[:, :-1]
+        grown[:, :-1] |= piece[:, 1:]
+        grown[:, :, 1:] |= piece[:, :, :-1]
+        grown[:, :, :-1] |= piece[:, :, 1:]
+        grown &= on
+        if torch.equal(grown, piece):
+            return piece
+        piece = grown
+
+
+@torch.no_grad()
+def footprint(maps: Tensor, cell: float) -> Tensor:
+    """(N, c, c) top-down height maps in metres with cells of `cell` m -> (N, 2): the area of
+    the centre piece higher than `MIN_HEIGHT` in square decimetres and the volume under it in
+    tenths of a cubic decimetre."""
+    piece = centre_piece(maps > MIN_HEIGHT)
+    area = piece.flatten(1).sum(1) * cell**2
+    volume = (maps * piece).flatten(1).sum(1) * cell**2
+    return torch.stack([area / AREA_UNIT, volume / VOLUME_UNIT], 1).to(maps.dtype)

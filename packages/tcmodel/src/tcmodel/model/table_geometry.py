@@ -27,7 +27,7 @@ from .attach_maps import AttachMaps
 from .geometry import CROP, CropNet, ObjectGeometry
 from .poses import CLASSES, ENDS, axis_angle, compose, decompose, end_of, yaw_of
 from .rotations import rot_z
-from .sizes import object_sizes
+from .sizes import footprint, object_sizes
 from .table import Scene, Views, box_owners, box_rays, project, scenes, top_down
 
 # metres: each crop also goes in as "higher than this" masks, one channel a level. Normalisation
@@ -67,8 +67,8 @@ class Poses:
     # crop turned by `face_yaw` (N,), the second look's heading with its end
     faces: Tensor | None = None
     face_yaw: Tensor | None = None
-    # (N, SIZE_DIM) each object's sizes along and across its heading (`sizes.py`), for the
-    # pairs' size term
+    # (N, SIZE_DIM) each object's sizes along and across its heading and its footprint's area
+    # and volume (`sizes.py`), for the pairs' size term
     sizes: Tensor | None = None
 
     def subset(self, keep: Tensor) -> Poses:
@@ -200,7 +200,8 @@ class TableGeometry(nn.Module):
                 where = torch.cat([points(*levels).view(n, CLASSES, ENDS, 2), where], -1)
         sizes = None
         if self.measure:
-            sizes = object_sizes(view, torch.cat(boxes), owner, centres, turned)
+            extents = object_sizes(view, torch.cat(boxes), owner, centres, turned)
+            sizes = torch.cat([extents, footprint(maps[:, 0] * self.depth_scale, side / cells)], 1)
         poses = Poses(
             logits.view(n, CLASSES, ENDS),
             doubled.view(n, CLASSES, 2),

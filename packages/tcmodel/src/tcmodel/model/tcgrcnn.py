@@ -31,7 +31,7 @@ from .trunk import Trunk
 GEOMETRY_WEIGHTS = {"attach": 4.0, "quaternion": 1.0}
 GEOMETRY_BRANCHES: dict[str, type[nn.Module]] = {"table": TableGeometry, "crop": GeometryBranch}
 SHAPE_DIM = 256  # the table-frame branch's hidden vector per object
-SIZE_HIDDEN = 32  # the size term's width: five numbers per object need few
+SIZE_HIDDEN = 256  # the size term's width (docs/model.md, "The pairs' size term")
 
 
 class TCGRCNN(nn.Module):
