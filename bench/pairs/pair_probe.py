@@ -37,15 +37,6 @@ from relative_look import recorded_maps, to_crop
 from two_stage import cache_and_fit, on_labels_boxes
 
 FIXED = ("levels",)  # the model's, the same in every cache
-SOURCES = ("cut", "substitute", "rescaled", "second_cut", "distractor", "imported")
-
-
-def recorded_output(module: torch.nn.Module) -> dict:
-    """Each forward of `module` leaves its output in the returned dict (the shape term's logits,
-    to split the model's fitness into its two terms)."""
-    seen: dict = {}
-    module.register_forward_hook(lambda _m, _i, out: seen.__setitem__("out", out.detach()))
-    return seen
 
 
 def cache(a) -> None:
@@ -53,33 +44,27 @@ def cache(a) -> None:
     model = predictor.model
     model.geometry.measure = True  # the size term's numbers, whether or not the model has one
     maps = recorded_maps(model.geometry)
-    shape = recorded_output(model.pair_shape)
+    objects = ("map", "emb", "size")
     rows: dict[str, list] = {
         k: []
         for k in (
-            "counts", "target", "task", "tool_map", "tool_emb", "tool_size", "part_map",
-            "part_emb", "part_size", "source", "logit", "shape_logit", "fitness",
+            "counts",
+            "target",
+            "logit",
+            *(f"{r}_{o}" for r in ("tool", "part") for o in objects),
         )
-    }  # fmt: skip
-    for n, s, out, order in on_labels_boxes(predictor, a.shards, a.limit):
+    }
+    for _, s, out, order in on_labels_boxes(predictor, a.shards, a.limit):
         poses, tool = out.objects.part_poses, out.objects.tool_poses
-        count = len(s.parts)
-        index = {p.index: j for j, p in enumerate(s.parts)}
-        fitness = {tuple(sorted(index[i] for i in p.parts)): p.fitness for p in s.pairs}
-        pairs, _ = enumerate_pairs([count])
-        rows["counts"].append(count)
+        rows["counts"].append(len(s.parts))
         rows["target"].append(sorted(order))
-        rows["task"].append(n)
+        rows["logit"].extend(out.logits.numpy())
         rows["tool_map"].append(to_crop(maps["tool"])[0])
         rows["tool_emb"].append(tool.embedding[0].numpy())
         rows["tool_size"].append(tool.sizes[0].numpy())
         rows["part_map"].extend(to_crop(maps["parts"]))
         rows["part_emb"].extend(poses.embedding.numpy())
         rows["part_size"].extend(poses.sizes.numpy())
-        rows["source"].extend(SOURCES.index(p.source) for p in s.parts)
-        rows["logit"].extend(out.logits.numpy())
-        rows["shape_logit"].extend(shape["out"].numpy())
-        rows["fitness"].extend(fitness.get(tuple(ij), 0.0) for ij in pairs.tolist())
     arrays = {k: np.asarray(v) for k, v in rows.items()}
     arrays["levels"] = model.geometry.levels.numpy()
     for k in ("tool_map", "part_map", "tool_emb", "part_emb"):
