@@ -90,11 +90,11 @@ class Set:
         z = {k: np.concatenate([c[k] for c in caches]) for k in caches[0] if k not in FIXED}
         z |= {k: caches[0][k] for k in FIXED}
         self.counts = z["counts"].tolist()
-        self.pairs, self.owner = enumerate_pairs(self.counts)
-        self.rows = pair_rows(self.pairs, self.owner, self.counts)
+        pairs, self.owner = enumerate_pairs(self.counts)
+        rows = pair_rows(pairs, self.owner, self.counts)
         first = torch.tensor([0, *self.counts]).cumsum(0)[:-1]
         target = torch.as_tensor(z["target"]) + first[:, None]
-        self.right = (self.rows[:, None, :] == target[self.owner][:, :, None]).any(1).all(1)
+        self.right = (rows[:, None, :] == target[self.owner][:, :, None]).any(1).all(1)
         self.logit = torch.as_tensor(z["logit"]).float()
         self.levels = torch.as_tensor(z["levels"]).float()
         self.tensors = {
@@ -186,8 +186,9 @@ def scores(net, kinds: list[str], d: Set, alone: bool, batch: int = 256) -> torc
 
 
 def fit(a) -> None:
+    if a.save:
+        check_save(a)
     torch.manual_seed(a.seed)
-    torch.set_num_threads(1)
     train, val, test = Set(a.train), Set(a.val), Set(a.test)
     kinds = [] if a.probe == "none" else a.probe.split("+")
     net = Terms(kinds, train.levels, a.hidden) if kinds else None
@@ -228,19 +229,25 @@ def fit(a) -> None:
         save_size_term(a, net)
 
 
-def save_size_term(a, net: torch.nn.Module) -> None:
-    """The fitted size term put into the model the caches came from, as its `pair_size`: the
-    probe is that module, fed the sizes the model measures, beside the model's own logit."""
+def check_save(a) -> None:
+    """Refuse a `--save` that could not be the model's term before fitting, not after."""
     if a.probe != "size" or a.alone or a.hidden != SIZE_HIDDEN:
         raise SystemExit(
             f"--save: only the size probe, beside the model's logit, of width {SIZE_HIDDEN} "
             "is the model's term"
         )
+    if not a.ckpt:
+        raise SystemExit("--save needs --ckpt, the model the caches were made with")
     if read_checkpoint(a.ckpt)["config"].pair_size:
         raise SystemExit(
             f"--save: {a.ckpt} has a size term already, so its cached logits hold it: fit on the "
             "caches of a model without one"
         )
+
+
+def save_size_term(a, net: torch.nn.Module) -> None:
+    """The fitted size term put into the model the caches came from, as its `pair_size`: the
+    probe is that module, fed the sizes the model measures, beside the model's own logit."""
     saved, model = with_pair_size(a.ckpt, pair_size=True)
     model.pair_size.load_state_dict(net.terms["size"].state_dict())
     save_with_record(
