@@ -8,11 +8,16 @@ early-stopped on a second and scored on a third (`fit`), each adding its logit t
 - `shape`: the pairs' shape term on the second look's hidden vectors, trained to the end;
 - `maps`: a CNN trained for the pair alone on each object's second-look height map (turned onto
   its heading), its vectors read by a shape term: does the map hold more of what chooses the pair
-  than the pose-trained vectors do.
+  than the pose-trained vectors do;
+- `posed`: the size term reading the branch's probability of each face down beside the seven
+  sizes, so that it can tell a part's height from its width whichever way it lies;
+- `fitness`: a change to the model's fitness head (linear on each pair's vector, from zero),
+  fitted with the size term (`size+fitness`): the head was trained for fewer passes than its
+  samples hold; `--save` adds it to the head.
 
     .venv/bin/python bench/pairs/pair_probe.py cache --ckpt C --shards S --limit N --out F.npz
     .venv/bin/python bench/pairs/pair_probe.py fit --train A.npz --val B.npz --test C.npz \
-        --probe size|shape|maps|size+maps|none [--alone] [--seed S]
+        --probe size|shape|maps|size+maps|size+fitness|none [--alone] [--seed S]
 """
 
 from __future__ import annotations
@@ -44,13 +49,16 @@ def cache(a) -> None:
     model = predictor.model
     model.geometry.measure = True  # the size term's numbers, whether or not the model has one
     maps = recorded_maps(model.geometry)
-    objects = ("map", "emb", "size")
+    seen: list[torch.Tensor] = []  # what the fitness head reads, one vector per pair
+    model.heads.fitness.register_forward_hook(lambda _m, x, _y: seen.append(x[0]))
+    objects = ("map", "emb", "size", "face")
     rows: dict[str, list] = {
         k: []
         for k in (
             "counts",
             "target",
             "logit",
+            "pair_feat",
             *(f"{r}_{o}" for r in ("tool", "part") for o in objects),
         )
     }
@@ -59,17 +67,25 @@ def cache(a) -> None:
         rows["counts"].append(len(s.parts))
         rows["target"].append(sorted(order))
         rows["logit"].extend(out.logits.numpy())
+        rows["pair_feat"].extend(seen.pop().numpy())
         rows["tool_map"].append(to_crop(maps["tool"])[0])
         rows["tool_emb"].append(tool.embedding[0].numpy())
         rows["tool_size"].append(tool.sizes[0].numpy())
         rows["part_map"].extend(to_crop(maps["parts"]))
         rows["part_emb"].extend(poses.embedding.numpy())
         rows["part_size"].extend(poses.sizes.numpy())
+        rows["tool_face"].append(face_probabilities(tool.logits)[0].numpy())
+        rows["part_face"].extend(face_probabilities(poses.logits).numpy())
     arrays = {k: np.asarray(v) for k, v in rows.items()}
     arrays["levels"] = model.geometry.levels.numpy()
-    for k in ("tool_map", "part_map", "tool_emb", "part_emb"):
+    for k in ("tool_map", "part_map", "tool_emb", "part_emb", "pair_feat"):
         arrays[k] = arrays[k].astype(np.float16)
     np.savez_compressed(a.out, **arrays)
+
+
+def face_probabilities(logits: torch.Tensor) -> torch.Tensor:
+    """(N, 6, 2) face-down x end logits -> (N, 6) the branch's probability of each face down."""
+    return logits.flatten(1).softmax(1).view_as(logits).sum(2)
 
 
 def top_right(
@@ -97,10 +113,15 @@ class Set:
         self.right = (rows[:, None, :] == target[self.owner][:, :, None]).any(1).all(1)
         self.logit = torch.as_tensor(z["logit"]).float()
         self.levels = torch.as_tensor(z["levels"]).float()
-        self.tensors = {
-            k: torch.as_tensor(z[k]).float()
-            for k in ("tool_map", "tool_emb", "tool_size", "part_map", "part_emb", "part_size")
+        objects = [f"{r}_{o}" for r in ("tool", "part") for o in ("map", "emb", "size", "face")]
+        self.tensors = {  # older caches have no pair_feat or face
+            k: torch.as_tensor(z[k]).float() for k in (*objects, "pair_feat") if k in z
         }
+        for r in ("tool", "part"):
+            if f"{r}_face" in self.tensors:  # the sizes and the face down together
+                self.tensors[f"{r}_posed"] = torch.cat(
+                    [self.tensors[f"{r}_size"], self.tensors[f"{r}_face"]], 1
+                )
         self.part_of = torch.repeat_interleave(
             torch.arange(len(self.counts)), torch.tensor(self.counts)
         )
@@ -139,18 +160,67 @@ class MapPairs(torch.nn.Module):
         )
 
 
-KINDS = {"size": "size", "shape": "emb", "maps": "map"}  # a probe's term -> the cache's rows
+# how the seven sizes scale with their object: five lengths, an area, a volume
+SIZE_POWERS = (1, 1, 1, 1, 1, 2, 3)
+
+
+FACES = 6  # the branch's faces down, whose probabilities `posed` reads beside the sizes
+LOG_FLOOR = 0.01  # of each size's unit (1 mm, 1 cm^2, 1 cm^3): log(0) is not a size
+
+
+class ScaledSizes(ShapePairs):
+    """The size term, trained on each sample's objects scaled together by exp(U(-jitter,
+    jitter)), each number by its power of the factor: the fitness does not change, so the term
+    is asked how the sizes compare, not which sizes the training samples had; with `log` it reads
+    the sizes' logarithms, in which a ratio is a difference. Measured, not shipped
+    (docs/model.md, "The pairs' size term")."""
+
+    def __init__(self, hidden: int, jitter: float, log: bool) -> None:
+        super().__init__(SIZE_DIM, hidden)
+        self.jitter, self.log = jitter, log
+
+    def forward(self, parts, tool, pairs, owner, counts):
+        if self.training and self.jitter > 0:
+            log_scale = (torch.rand(len(counts), 1) * 2 - 1) * self.jitter
+            factor = (log_scale * torch.tensor(SIZE_POWERS)).exp()
+            parts = parts * factor.repeat_interleave(torch.tensor(counts), 0)
+            tool = tool * factor
+        if self.log:
+            parts, tool = (parts + LOG_FLOOR).log(), (tool + LOG_FLOOR).log()
+        return super().forward(parts, tool, pairs, owner, counts)
+
+
+# a probe's term -> the cache's rows
+KINDS = {"size": "size", "shape": "emb", "maps": "map", "posed": "posed"}
+
+
+class FitnessChange(torch.nn.Module):
+    """A linear change to the fitness head, on each pair's vector (what the head reads): zero
+    at first, so the probe starts from the model's own logit; being linear, it adds to the
+    head's weights exactly."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.linear = torch.nn.Linear(dim, 1)
+        torch.nn.init.zeros_(self.linear.weight)
+        torch.nn.init.zeros_(self.linear.bias)
+
+    def forward(self, pair_feat, pairs, owner, counts):
+        return self.linear(pair_feat).squeeze(1)
 
 
 class Terms(torch.nn.Module):
     """The sum of one term per kind, each read from its own rows of the cache."""
 
-    def __init__(self, kinds: list[str], levels: torch.Tensor, hidden: int) -> None:
+    def __init__(self, kinds: list[str], train: Set, a) -> None:
         super().__init__()
+        levels, hidden, scale_jitter, log = train.levels, a.hidden, a.scale_jitter, a.size_log
         made = {
-            "size": lambda: ShapePairs(SIZE_DIM, hidden),
+            "size": lambda: ScaledSizes(hidden, scale_jitter, log),
             "shape": lambda: ShapePairs(SHAPE_DIM, hidden),
             "maps": lambda: MapPairs(levels),
+            "fitness": lambda: FitnessChange(train.tensors["pair_feat"].shape[1]),
+            "posed": lambda: ShapePairs(SIZE_DIM + FACES, hidden),
         }
         self.terms = torch.nn.ModuleDict({k: made[k]() for k in kinds})
 
@@ -168,7 +238,10 @@ def inputs(kinds: list[str], d: Set, samples: torch.Tensor) -> tuple:
     objects = {
         k: (d.tensors[f"part_{KINDS[k]}"][parts], d.tensors[f"tool_{KINDS[k]}"][samples])
         for k in kinds
+        if k in KINDS
     }
+    if "fitness" in kinds:
+        objects["fitness"] = (d.tensors["pair_feat"][keep],)
     return (objects, pairs, owner, counts), keep
 
 
@@ -191,7 +264,7 @@ def fit(a) -> None:
     torch.manual_seed(a.seed)
     train, val, test = Set(a.train), Set(a.val), Set(a.test)
     kinds = [] if a.probe == "none" else a.probe.split("+")
-    net = Terms(kinds, train.levels, a.hidden) if kinds else None
+    net = Terms(kinds, train, a) if kinds else None
     print(f"the model alone: train {train.report(train.logit)} val {val.report(val.logit)} "
           f"test {test.report(test.logit)}")  # fmt: skip
     if net is None:
@@ -225,17 +298,21 @@ def fit(a) -> None:
     name = f"{a.probe}{' alone' if a.alone else ''}"
     val_s, test_s = (scores(net, kinds, d, a.alone) for d in (val, test))
     print(f"{name}: val {val.report(val_s)} test {test.report(test_s)}")
+    if a.scores:  # each pair's logit, to compare or average probes afterwards
+        np.savez_compressed(a.scores, val=val_s.numpy(), test=test_s.numpy())
     if a.save:
         save_size_term(a, net)
 
 
 def check_save(a) -> None:
     """Refuse a `--save` that could not be the model's term before fitting, not after."""
-    if a.probe != "size" or a.alone or a.hidden != SIZE_HIDDEN:
+    if a.probe not in ("size", "size+fitness") or a.alone or a.hidden != SIZE_HIDDEN:
         raise SystemExit(
-            f"--save: only the size probe, beside the model's logit, of width {SIZE_HIDDEN} "
-            "is the model's term"
+            f"--save: only the size probe (with or without the fitness head's change), beside "
+            f"the model's logit, of width {SIZE_HIDDEN} is the model's"
         )
+    if a.size_log:
+        raise SystemExit("--save: the model's size term reads the sizes, not their logarithms")
     if not a.ckpt:
         raise SystemExit("--save needs --ckpt, the model the caches were made with")
     if read_checkpoint(a.ckpt)["config"].pair_size:
@@ -250,12 +327,19 @@ def save_size_term(a, net: torch.nn.Module) -> None:
     probe is that module, fed the sizes the model measures, beside the model's own logit."""
     saved, model = with_pair_size(a.ckpt, pair_size=True)
     model.pair_size.load_state_dict(net.terms["size"].state_dict())
+    if "fitness" in net.terms:
+        change = net.terms["fitness"].linear
+        with torch.no_grad():
+            model.heads.fitness.weight += change.weight
+            model.heads.fitness.bias += change.bias
     save_with_record(
         a.save,
         saved,
         model,
         "size_term",
-        f"bench/pairs/pair_probe.py: the pairs' size term fitted on the cached outputs of "
+        f"bench/pairs/pair_probe.py: the pairs' size term"
+        f"{' and a change to the fitness head' if 'fitness' in net.terms else ''} fitted on the "
+        f"cached outputs of "
         f"{a.train}, {a.epochs} epochs of batch {a.batch} at lr {a.lr}, seed {a.seed}, "
         f"early-stopped on {a.val}",
     )
@@ -267,14 +351,25 @@ def main() -> None:
     fit_p.add_argument(
         "--probe",
         default="size",
-        help="none, or the terms to fit, joined by +: size, shape, maps (e.g. size+maps)",
+        help="none, or the terms to fit, joined by +: size, shape, maps, posed, fitness "
+        "(e.g. size+maps)",
     )
     fit_p.add_argument("--alone", action="store_true", help="the probe's logit alone")
     fit_p.add_argument("--epochs", type=int, default=20)
     fit_p.add_argument("--ckpt", help="with --save: the model the caches were made with")
     fit_p.add_argument("--save", help="the model with the fitted size term as its own -> CKPT")
+    fit_p.add_argument("--scores", help="the val and test sets' pair logits -> NPZ")
     fit_p.add_argument(
         "--hidden", type=int, default=SIZE_HIDDEN, help="the size and shape terms' width"
+    )
+    fit_p.add_argument(
+        "--scale-jitter",
+        type=float,
+        default=0.0,
+        help="the size term trained on each sample's objects scaled together by exp(U(-j, j))",
+    )
+    fit_p.add_argument(
+        "--size-log", action="store_true", help="the size term reads the sizes' logarithms"
     )
     fit_p.add_argument("--batch", type=int, default=32)
     fit_p.add_argument("--lr", type=float, default=1e-3)
