@@ -172,12 +172,13 @@ class ScaledSizes(ShapePairs):
     """The size term, trained on each sample's objects scaled together by exp(U(-jitter,
     jitter)), each number by its power of the factor: the fitness does not change, so the term
     is asked how the sizes compare, not which sizes the training samples had; with `log` it reads
-    the sizes' logarithms, in which a ratio is a difference. Measured, not shipped
+    the sizes' logarithms, in which a ratio is a difference; with `sorted_extents` its length,
+    width and height sorted, the same whichever face the object lies on. Measured, not shipped
     (docs/model.md, "The pairs' size term")."""
 
-    def __init__(self, hidden: int, jitter: float, log: bool) -> None:
+    def __init__(self, hidden: int, jitter: float, log: bool, sorted_extents: bool) -> None:
         super().__init__(SIZE_DIM, hidden)
-        self.jitter, self.log = jitter, log
+        self.jitter, self.log, self.sorted_extents = jitter, log, sorted_extents
 
     def forward(self, parts, tool, pairs, owner, counts):
         if self.training and self.jitter > 0:
@@ -185,6 +186,11 @@ class ScaledSizes(ShapePairs):
             factor = (log_scale * torch.tensor(SIZE_POWERS)).exp()
             parts = parts * factor.repeat_interleave(torch.tensor(counts), 0)
             tool = tool * factor
+        if self.sorted_extents:  # along, across, highest: numbers 0 to 2
+            parts, tool = (
+                torch.cat([x[:, :3].sort(1, descending=True).values, x[:, 3:]], 1)
+                for x in (parts, tool)
+            )
         if self.log:
             parts, tool = (parts + LOG_FLOOR).log(), (tool + LOG_FLOOR).log()
         return super().forward(parts, tool, pairs, owner, counts)
@@ -214,9 +220,9 @@ class Terms(torch.nn.Module):
 
     def __init__(self, kinds: list[str], train: Set, a) -> None:
         super().__init__()
-        levels, hidden, scale_jitter, log = train.levels, a.hidden, a.scale_jitter, a.size_log
+        levels, hidden = train.levels, a.hidden
         made = {
-            "size": lambda: ScaledSizes(hidden, scale_jitter, log),
+            "size": lambda: ScaledSizes(hidden, a.scale_jitter, a.size_log, a.sorted_extents),
             "shape": lambda: ShapePairs(SHAPE_DIM, hidden),
             "maps": lambda: MapPairs(levels),
             "fitness": lambda: FitnessChange(train.tensors["pair_feat"].shape[1]),
@@ -311,8 +317,8 @@ def check_save(a) -> None:
             f"--save: only the size probe (with or without the fitness head's change), beside "
             f"the model's logit, of width {SIZE_HIDDEN} is the model's"
         )
-    if a.size_log:
-        raise SystemExit("--save: the model's size term reads the sizes, not their logarithms")
+    if a.size_log or a.sorted_extents:
+        raise SystemExit("--save: the model's size term reads the sizes as they are measured")
     if not a.ckpt:
         raise SystemExit("--save needs --ckpt, the model the caches were made with")
     if read_checkpoint(a.ckpt)["config"].pair_size:
@@ -370,6 +376,11 @@ def main() -> None:
     )
     fit_p.add_argument(
         "--size-log", action="store_true", help="the size term reads the sizes' logarithms"
+    )
+    fit_p.add_argument(
+        "--sorted-extents",
+        action="store_true",
+        help="the size term reads each object's length, width and height sorted",
     )
     fit_p.add_argument("--batch", type=int, default=32)
     fit_p.add_argument("--lr", type=float, default=1e-3)
