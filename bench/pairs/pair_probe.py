@@ -11,6 +11,8 @@ early-stopped on a second and scored on a third (`fit`), each adding its logit t
   than the pose-trained vectors do;
 - `posed`: the size term reading the branch's probability of each face down beside the seven
   sizes, so that it can tell a part's height from its width whichever way it lies;
+- `composed`: the size term with the pair's sums (a + b - tool of lengths, areas, volumes) and
+  its parts' difference of width given to its score;
 - `fitness`: a change to the model's fitness head (linear on each pair's vector, from zero),
   fitted with the size term (`size+fitness`): the head was trained for fewer passes than its
   samples hold; `--save` adds it to the head.
@@ -196,8 +198,29 @@ class ScaledSizes(ShapePairs):
         return super().forward(parts, tool, pairs, owner, counts)
 
 
+class ComposedSizes(ShapePairs):
+    """The size term with the pair's composition given to its score beside the three objects:
+    the two parts' lengths, areas and volumes summed less the tool's, and the parts' difference
+    of width, the same in both orders."""
+
+    def __init__(self, hidden: int) -> None:
+        super().__init__(SIZE_DIM, hidden)
+        self.score[0] = torch.nn.Linear(3 * hidden + 4, hidden)
+
+    def forward(self, parts, tool, pairs, owner, counts):
+        rows = pair_rows(pairs, owner, counts)
+        pa, pb = parts[rows].unbind(1)
+        t_raw = tool[owner]
+        summed = (pa + pb - t_raw)[:, [0, 5, 6]]  # length, area, volume
+        composed = torch.cat([summed, (pa[:, 1:2] - pb[:, 1:2]).abs()], 1)
+        a, b = self.part(parts)[rows].unbind(1)
+        t = self.tool(tool)[owner]
+        orders = [self.score(torch.cat([x, y, t, composed], -1)) for x, y in ((a, b), (b, a))]
+        return torch.cat(orders, -1).logsumexp(-1)
+
+
 # a probe's term -> the cache's rows
-KINDS = {"size": "size", "shape": "emb", "maps": "map", "posed": "posed"}
+KINDS = {"size": "size", "shape": "emb", "maps": "map", "posed": "posed", "composed": "size"}
 
 
 class FitnessChange(torch.nn.Module):
@@ -227,6 +250,7 @@ class Terms(torch.nn.Module):
             "maps": lambda: MapPairs(levels),
             "fitness": lambda: FitnessChange(train.tensors["pair_feat"].shape[1]),
             "posed": lambda: ShapePairs(SIZE_DIM + FACES, hidden),
+            "composed": lambda: ComposedSizes(hidden),
         }
         self.terms = torch.nn.ModuleDict({k: made[k]() for k in kinds})
 
@@ -357,7 +381,7 @@ def main() -> None:
     fit_p.add_argument(
         "--probe",
         default="size",
-        help="none, or the terms to fit, joined by +: size, shape, maps, posed, fitness "
+        help="none, or the terms to fit, joined by +: size, shape, maps, posed, composed, fitness "
         "(e.g. size+maps)",
     )
     fit_p.add_argument("--alone", action="store_true", help="the probe's logit alone")
