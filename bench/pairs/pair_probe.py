@@ -19,7 +19,7 @@ early-stopped on a second and scored on a third (`fit`), each adding its logit t
 
     .venv/bin/python bench/pairs/pair_probe.py cache --ckpt C --shards S --limit N --out F.npz
     .venv/bin/python bench/pairs/pair_probe.py fit --train A.npz --val B.npz --test C.npz \
-        --probe size|shape|maps|size+maps|size+fitness|none [--alone] [--seed S]
+        --probe size|shape|maps|posed|composed|size+fitness|none [--alone] [--seed S]
 """
 
 from __future__ import annotations
@@ -170,7 +170,7 @@ FACES = 6  # the branch's faces down, whose probabilities `posed` reads beside t
 LOG_FLOOR = 0.01  # of each size's unit (1 mm, 1 cm^2, 1 cm^3): log(0) is not a size
 
 
-class ScaledSizes(ShapePairs):
+class SizeProbe(ShapePairs):
     """The size term, trained on each sample's objects scaled together by exp(U(-jitter,
     jitter)), each number by its power of the factor: the fitness does not change, so the term
     is asked how the sizes compare, not which sizes the training samples had; with `log` it reads
@@ -245,7 +245,7 @@ class Terms(torch.nn.Module):
         super().__init__()
         levels, hidden = train.levels, a.hidden
         made = {
-            "size": lambda: ScaledSizes(hidden, a.scale_jitter, a.size_log, a.sorted_extents),
+            "size": lambda: SizeProbe(hidden, a.scale_jitter, a.size_log, a.sorted_extents),
             "shape": lambda: ShapePairs(SHAPE_DIM, hidden),
             "maps": lambda: MapPairs(levels),
             "fitness": lambda: FitnessChange(train.tensors["pair_feat"].shape[1]),
@@ -294,6 +294,7 @@ def fit(a) -> None:
     torch.manual_seed(a.seed)
     train, val, test = Set(a.train), Set(a.val), Set(a.test)
     kinds = [] if a.probe == "none" else a.probe.split("+")
+    check_rows(kinds, {"train": (a.train, train), "val": (a.val, val), "test": (a.test, test)})
     net = Terms(kinds, train, a) if kinds else None
     print(f"the model alone: train {train.report(train.logit)} val {val.report(val.logit)} "
           f"test {test.report(test.logit)}")  # fmt: skip
@@ -332,6 +333,21 @@ def fit(a) -> None:
         np.savez_compressed(a.scores, val=val_s.numpy(), test=test_s.numpy())
     if a.save:
         save_size_term(a, net)
+
+
+def check_rows(kinds: list[str], sets: dict[str, tuple[str, Set]]) -> None:
+    """Refuse probes whose rows a cache lacks (made before `cache` stored them), naming it."""
+    needs = {
+        "fitness": ("pair_feat", "pair vectors"),
+        "posed": ("part_posed", "face probabilities"),
+    }
+    for kind, (row, what) in needs.items():
+        for name, (path, d) in sets.items():
+            if kind in kinds and row not in d.tensors:
+                raise SystemExit(
+                    f"--probe {kind}: the --{name} cache {path} has no {what}; make it again "
+                    "with today's `cache`"
+                )
 
 
 def check_save(a) -> None:
