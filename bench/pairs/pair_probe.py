@@ -17,9 +17,17 @@ early-stopped on a second and scored on a third (`fit`), each adding its logit t
   fitted with the size term (`size+fitness`): the head was trained for fewer passes than its
   samples hold; `--save` adds it to the head.
 
+`fit --pair-loss` picks what the probe is trained by: `target` (the model's own loss, a softmax
+over all of a sample's pairs with the target as the class), `sampled` (the same softmax over the
+target, the runner-up construction and the `--hard-negatives` highest-scored other pairs: the
+mixed pair sampling of issue 13) or `graded` (a cross-entropy to every construction, weighted
+by exp(fitness / `--graded-temperature`): the labels' ranking of the runners-up, not only the
+winner). Both need a cache that holds each pair's fitness.
+
     .venv/bin/python bench/pairs/pair_probe.py cache --ckpt C --shards S --limit N --out F.npz
     .venv/bin/python bench/pairs/pair_probe.py fit --train A.npz --val B.npz --test C.npz \
-        --probe size|shape|maps|posed|composed|size+fitness|none [--alone] [--seed S]
+        --probe size|shape|maps|posed|composed|size+fitness|none [--alone] [--seed S] \
+        [--pair-loss target|sampled|graded]
 """
 
 from __future__ import annotations
@@ -60,6 +68,7 @@ def cache(a) -> None:
             "counts",
             "target",
             "logit",
+            "fitness",
             "pair_feat",
             *(f"{r}_{o}" for r in ("tool", "part") for o in objects),
         )
@@ -69,6 +78,7 @@ def cache(a) -> None:
         rows["counts"].append(len(s.parts))
         rows["target"].append(sorted(order))
         rows["logit"].extend(out.logits.numpy())
+        rows["fitness"].extend(pair_fitness(s))
         rows["pair_feat"].extend(seen.pop().numpy())
         rows["tool_map"].append(to_crop(maps["tool"])[0])
         rows["tool_emb"].append(tool.embedding[0].numpy())
@@ -82,7 +92,16 @@ def cache(a) -> None:
     arrays["levels"] = model.geometry.levels.numpy()
     for k in ("tool_map", "part_map", "tool_emb", "part_emb", "pair_feat"):
         arrays[k] = arrays[k].astype(np.float16)
+    arrays["fitness"] = arrays["fitness"].astype(np.float32)
     np.savez_compressed(a.out, **arrays)
+
+
+def pair_fitness(sample) -> list[float]:
+    """The labels' fitness of each pair of the sample's parts, in the model's order of pairs
+    (`enumerate_pairs`, the parts in the sample's order, as `on_labels_boxes` gives them)."""
+    pairs, _ = enumerate_pairs([len(sample.parts)])
+    index = [p.index for p in sample.parts]
+    return [sample.pair(index[i], index[j]).fitness for i, j in pairs.tolist()]
 
 
 def face_probabilities(logits: torch.Tensor) -> torch.Tensor:
@@ -114,6 +133,7 @@ class Set:
         target = torch.as_tensor(z["target"]) + first[:, None]
         self.right = (rows[:, None, :] == target[self.owner][:, :, None]).any(1).all(1)
         self.logit = torch.as_tensor(z["logit"]).float()
+        self.fitness = torch.as_tensor(z["fitness"]).float() if "fitness" in z else None
         self.levels = torch.as_tensor(z["levels"]).float()
         objects = [f"{r}_{o}" for r in ("tool", "part") for o in ("map", "emb", "size", "face")]
         self.tensors = {  # older caches have no pair_feat or face
@@ -295,6 +315,11 @@ def fit(a) -> None:
     train, val, test = Set(a.train), Set(a.val), Set(a.test)
     kinds = [] if a.probe == "none" else a.probe.split("+")
     check_rows(kinds, {"train": (a.train, train), "val": (a.val, val), "test": (a.test, test)})
+    if a.pair_loss != "target" and train.fitness is None:
+        raise SystemExit(
+            f"--pair-loss {a.pair_loss}: the --train cache {a.train} has no pairs' fitness; make "
+            "it again with today's `cache`"
+        )
     net = Terms(kinds, train, a) if kinds else None
     print(f"the model alone: train {train.report(train.logit)} val {val.report(val.logit)} "
           f"test {test.report(test.logit)}")  # fmt: skip
@@ -311,8 +336,8 @@ def fit(a) -> None:
             args, keep = inputs(kinds, train, samples)
             base = torch.zeros(int(keep.sum())) if a.alone else train.logit[keep]
             logits = base + net(*args)
-            logp = segment_log_softmax(logits, args[2])
-            loss = -logp[train.right[keep]].sum() / len(samples)
+            fitness = train.fitness[keep] if train.fitness is not None else None
+            loss = pair_loss(a, logits, args[2], train.right[keep], fitness) / len(samples)
             hits += top_right(logits, args[2], train.right[keep], len(samples))
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -333,6 +358,43 @@ def fit(a) -> None:
         np.savez_compressed(a.scores, val=val_s.numpy(), test=test_s.numpy())
     if a.save:
         save_size_term(a, net)
+
+
+def pair_loss(
+    a, logits: torch.Tensor, owner: torch.Tensor, right: torch.Tensor, fitness: torch.Tensor | None
+) -> torch.Tensor:
+    """The summed loss of a batch's samples by `--pair-loss` (see the module's docstring)."""
+    if a.pair_loss == "graded":
+        assert fitness is not None
+        n = int(owner.max()) + 1
+        best = torch.zeros(n).scatter_reduce(0, owner, fitness, reduce="amax")
+        weight = torch.where(
+            fitness > 0, ((fitness - best[owner]) / a.graded_temperature).exp(), 0.0
+        )
+        weight = weight / torch.zeros(n).index_add(0, owner, weight)[owner]
+        return -(weight * segment_log_softmax(logits, owner)).sum()
+    if a.pair_loss == "sampled":
+        assert fitness is not None
+        logits = logits.masked_fill(~sampled_pairs(a, logits, owner, right, fitness), -torch.inf)
+    return -segment_log_softmax(logits, owner)[right].sum()
+
+
+def sampled_pairs(
+    a, logits: torch.Tensor, owner: torch.Tensor, right: torch.Tensor, fitness: torch.Tensor
+) -> torch.Tensor:
+    """Which pairs the sampled softmax keeps: the target, the runner-up construction (the
+    other pair of the highest fitness above 0) and the `--hard-negatives` other pairs the
+    probe scores highest now."""
+    n = int(owner.max()) + 1
+    other = ~right
+    rest = torch.where(other, fitness, 0.0)
+    second = torch.zeros(n).scatter_reduce(0, owner, rest, reduce="amax")
+    runner_up = other & (fitness > 0) & (fitness == second[owner])
+    score = logits.detach()
+    same = owner[:, None] == owner[None, :]
+    above = (same & other[None, :] & (score[None, :] > score[:, None])).sum(1)
+    hard = other & ~runner_up & (above < a.hard_negatives)
+    return right | runner_up | hard
 
 
 def check_rows(kinds: list[str], sets: dict[str, tuple[str, Set]]) -> None:
@@ -421,6 +483,21 @@ def main() -> None:
         "--sorted-extents",
         action="store_true",
         help="the size term reads each object's length, width and height sorted",
+    )
+    fit_p.add_argument(
+        "--pair-loss",
+        choices=("target", "sampled", "graded"),
+        default="target",
+        help="the probe's training loss (see above); sampled and graded need the pairs' fitness",
+    )
+    fit_p.add_argument(
+        "--hard-negatives", type=int, default=3, help="with --pair-loss sampled: how many"
+    )
+    fit_p.add_argument(
+        "--graded-temperature",
+        type=float,
+        default=0.05,
+        help="with --pair-loss graded: the fitness difference that weighs e times less",
     )
     fit_p.add_argument("--batch", type=int, default=32)
     fit_p.add_argument("--lr", type=float, default=1e-3)
