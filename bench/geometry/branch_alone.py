@@ -184,6 +184,7 @@ def main() -> None:
         table_refine=a.table_refine,
         table_face=a.table_face,
         pair_shape=a.geometry == "table",
+        pair_size=False,  # the branch alone: no pair to size (and no sizes to measure)
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)
     if a.init:

@@ -36,20 +36,23 @@ def test_the_shape_term_needs_the_table_frame_branch():
     assert model_config("tc-grcnn-sr", "small").pair_shape
     with pytest.raises(ConfigError, match="pair_shape reads the table-frame branch"):
         model_config("tc-grcnn-sr", "small", geometry="crop")
-    assert not model_config("tc-grcnn-sr", "small", geometry="crop", pair_shape=False).pair_shape
+    crop = model_config("tc-grcnn-sr", "small", geometry="crop", pair_shape=False, pair_size=False)
+    assert not crop.pair_shape
     old = model_config("tc-grcnn-sr", "small").to_dict()
     del old["pair_shape"]  # a checkpoint from before the term builds without it
     assert not ModelConfig.from_dict(old).pair_shape
 
-    def flags(geometry, pair_shape=None, pair_size=False):
+    def flags(geometry, pair_shape=None, pair_size=None):
         return model_overrides(
             argparse.Namespace(geometry=geometry, pair_shape=pair_shape, pair_size=pair_size)
         )
 
     assert flags(None) == {}
-    assert flags("crop") == {"geometry": "crop", "pair_shape": False}
+    assert flags("crop") == {"geometry": "crop", "pair_shape": False, "pair_size": False}
     assert flags("table", False) == {"geometry": "table", "pair_shape": False}
-    assert flags(None, pair_size=True) == {"pair_size": True}
+    assert flags(None, pair_size=False) == {"pair_size": False}
+    with pytest.raises(ConfigError, match="pair_size reads the table-frame branch"):
+        model_config("tc-grcnn-sr", "small", **flags("crop", pair_shape=False, pair_size=True))
 
 
 def test_the_fitness_loss_trains_the_shape_vectors(generated_samples):

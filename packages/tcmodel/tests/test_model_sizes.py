@@ -109,6 +109,7 @@ def test_the_fitness_loss_trains_the_size_term_and_old_configs_have_none(generat
     from tcmodel.data import collate, encode
     from tcmodel.model.tcgrcnn import TCGRCNN
 
+    assert model_config("tc-grcnn-sr", "tiny").pair_size  # on for new models
     torch.manual_seed(0)
     cfg = model_config("tc-grcnn-sr", "tiny", pair_size=True)
     model = TCGRCNN(cfg)

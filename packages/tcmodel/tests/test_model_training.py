@@ -43,13 +43,16 @@ def overfit(samples, out: Path, steps: int, val_every: int, **overrides) -> tupl
 @pytest.mark.slow
 def test_tiny_overfits_16_samples(tmp_path):
     """Training ATS (predicted boxes, IoU >= 0.5) reaches 0.9 for tc-grcnn-sr on synthetic
-    blocks: the quick check of the training path. Without the pairs' shape term, with which
-    150 steps reached only 0.63-0.75 here (1.0 without; likely because a box's shape vector
-    changes with the crop's random turn until the first look has learned to align it, which 16
-    samples of near-identical boxes do not teach in 150 steps); the test on generated samples
-    below trains the default model."""
+    blocks: the quick check of the training path. Without the pairs' shape and size terms,
+    with which 150 steps reached only 0.63-0.75 here (1.0 without; likely because a box's shape
+    vector changes with the crop's random turn until the first look has learned to align it,
+    which 16 samples of near-identical boxes do not teach in 150 steps; with the size term
+    0.625, its blocks' sizes telling no pair from another); the test on generated samples below
+    trains the default model."""
     samples = [make_sample(1, i) for i in range(16)]
-    summary, elapsed = overfit(samples, tmp_path, steps=150, val_every=50, pair_shape=False)
+    summary, elapsed = overfit(
+        samples, tmp_path, steps=150, val_every=50, pair_shape=False, pair_size=False
+    )
     print(
         f"overfit (synthetic): best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s"
     )

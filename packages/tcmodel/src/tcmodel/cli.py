@@ -17,16 +17,16 @@ from .config import GEOMETRIES, PRESETS, VARIANTS, ConfigError
 
 def model_overrides(args: argparse.Namespace) -> dict[str, object]:
     """The model config fields that `tcmodel train`'s flags set; another geometry than the
-    table frame's turns the pairs' shape term off unless asked for (then the config refuses)."""
+    table frame's turns the pairs' shape and size terms off unless asked for (then the config
+    refuses)."""
     out: dict[str, object] = {}
     if args.geometry:
         out["geometry"] = args.geometry
-    if args.pair_shape is not None:
-        out["pair_shape"] = args.pair_shape
-    elif args.geometry not in (None, "table"):
-        out["pair_shape"] = False
-    if args.pair_size:
-        out["pair_size"] = True
+    for name in ("pair_shape", "pair_size"):
+        if getattr(args, name) is not None:
+            out[name] = getattr(args, name)
+        elif args.geometry not in (None, "table"):
+            out[name] = False
     return out
 
 
@@ -51,9 +51,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--pair-size",
-        action="store_true",
-        help="add the size term (each object's extents in metres) to each pair's fitness; "
-        "needs the table-frame branch (docs/model.md, 'The pairs' size term')",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="add the size term (each object's extents in metres) to each pair's fitness "
+        "(default: on with the table-frame branch, which it needs; docs/model.md, 'The pairs' "
+        "size term')",
     )
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch-size", type=int, default=4)

@@ -120,8 +120,9 @@ class ModelConfig:
     table_face: bool = False
     # a pair's fitness also read from the table-frame branch's shape vectors (model/shape_pairs.py)
     pair_shape: bool = True
-    # and from each object's sizes in metres along and across its heading (model/sizes.py)
-    pair_size: bool = False
+    # and from each object's sizes in metres along and across its heading (model/sizes.py):
+    # on for new models since a whole-model run measured it (docs/model.md)
+    pair_size: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
