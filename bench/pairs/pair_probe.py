@@ -113,9 +113,14 @@ def top_right(
     logits: torch.Tensor, owner: torch.Tensor, right: torch.Tensor, n: int, above: float = 0.0
 ) -> int:
     """How many of n samples have the target as their top pair (with a softmax above `above`)."""
-    best = torch.full((n,), -torch.inf).scatter_reduce(0, owner, logits.detach(), reduce="amax")
-    top = (logits == best[owner]) & (segment_log_softmax(logits, owner).exp() > above)
+    top = top_pairs(logits, owner, n) & (segment_log_softmax(logits, owner).exp() > above)
     return int(top[right].sum())
+
+
+def top_pairs(scores: torch.Tensor, owner: torch.Tensor, n: int) -> torch.Tensor:
+    """(P,) whether each pair has the highest score of the n samples' pairs in its sample."""
+    best = torch.full((n,), -torch.inf).scatter_reduce(0, owner, scores.detach(), reduce="amax")
+    return scores == best[owner]
 
 
 class Set:
@@ -128,10 +133,10 @@ class Set:
         z |= {k: caches[0][k] for k in FIXED}
         self.counts = z["counts"].tolist()
         pairs, self.owner = enumerate_pairs(self.counts)
-        rows = pair_rows(pairs, self.owner, self.counts)
-        first = torch.tensor([0, *self.counts]).cumsum(0)[:-1]
-        target = torch.as_tensor(z["target"]) + first[:, None]
-        self.right = (rows[:, None, :] == target[self.owner][:, :, None]).any(1).all(1)
+        self.rows = pair_rows(pairs, self.owner, self.counts)  # each pair's two rows of parts
+        self.first = torch.tensor([0, *self.counts]).cumsum(0)[:-1]  # each sample's first part
+        target = torch.as_tensor(z["target"]) + self.first[:, None]
+        self.right = (self.rows[:, None, :] == target[self.owner][:, :, None]).any(1).all(1)
         self.logit = torch.as_tensor(z["logit"]).float()
         self.fitness = torch.as_tensor(z["fitness"]).float() if "fitness" in z else None
         self.levels = torch.as_tensor(z["levels"]).float()

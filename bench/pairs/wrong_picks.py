@@ -31,17 +31,16 @@ from collections import Counter
 
 import numpy as np
 import torch
-from pair_probe import Set
+from pair_probe import Set, top_pairs
 from scipy import ndimage
 from tcgen.shards import ShardReader
 from tcmodel.config import ModelConfig
-from tcmodel.model.pairs import enumerate_pairs, pair_rows, segment_log_softmax
+from tcmodel.model.pairs import segment_log_softmax
 from tcmodel.model.sizes import MIN_HEIGHT, centre_piece
 from tcrobot.trials import tasks_of
 
 TEMPERATURES = np.exp(np.linspace(np.log(0.25), np.log(4.0), 81))
 SHIFTS = (-2, -1, 0, 1, 2)  # tool cells across the tool's axis, where a part is set
-MAPS = ("part_map", "tool_map")
 
 
 def samples_of(shards: str, limits: str) -> list:
@@ -71,22 +70,14 @@ def composition_error(d: Set) -> torch.Tensor:
     """(P, 3) per pair: |a_x + b_x - t_x| / t_x, |max(a_y, b_y) - t_y| / t_y, the same in z."""
     parts = in_tool_frame(d.tensors["part_size"], d.tensors["part_face"])
     tool = in_tool_frame(d.tensors["tool_size"], d.tensors["tool_face"])
-    pairs = part_rows(d)
-    a, b, t = parts[pairs[:, 0]], parts[pairs[:, 1]], tool[d.owner].clamp(min=1e-3)
+    a, b, t = parts[d.rows[:, 0]], parts[d.rows[:, 1]], tool[d.owner].clamp(min=1e-3)
     built = torch.stack([a[:, 0] + b[:, 0], a[:, 1].maximum(b[:, 1]), a[:, 2].maximum(b[:, 2])], 1)
     return (built - t).abs() / t
 
 
-def part_rows(d: Set) -> torch.Tensor:
-    """(P, 2) each pair's two rows among the set's parts."""
-    pairs, owner = enumerate_pairs(d.counts)
-    return pair_rows(pairs, owner, d.counts)
-
-
-def pieces(maps: np.ndarray) -> np.ndarray:
+def pieces(maps: torch.Tensor) -> np.ndarray:
     """(N, c, c) cached height maps (in the model's depth units) -> each object's own piece."""
-    on = torch.as_tensor(maps.astype(np.float32)) * ModelConfig().depth_scale > MIN_HEIGHT
-    return centre_piece(on).numpy()
+    return centre_piece(maps * ModelConfig().depth_scale > MIN_HEIGHT).numpy()
 
 
 def poses_of(piece: np.ndarray, zoom: float) -> list[np.ndarray]:
@@ -126,23 +117,22 @@ def set_at_ends(poses: list[np.ndarray], tool: np.ndarray) -> list[np.ndarray | 
     return best
 
 
-def silhouette_iou(d: Set, part_maps: np.ndarray, tool_maps: np.ndarray) -> torch.Tensor:
+def silhouette_iou(d: Set) -> torch.Tensor:
     """(P,) per pair: the IoU with the tool's piece of the two parts set at opposite ends."""
     cfg = ModelConfig()
     zoom = cfg.table_part / cfg.table_tool  # the same cells per side, sides of other lengths
-    parts, tools = pieces(part_maps), pieces(tool_maps)
-    out, start = [], 0
-    for s, n in enumerate(d.counts):
-        tool = tools[s]
-        ends = [set_at_ends(poses_of(parts[start + k], zoom), tool) for k in range(n)]
-        start += n
-        for i, j in torch.triu_indices(n, n, 1).T.tolist():
-            best = 0.0
-            for a, b in ((ends[i][0], ends[j][1]), (ends[i][1], ends[j][0])):
-                if tool.any() and a is not None and b is not None:
-                    union = a | b
-                    best = max(best, (union & tool).sum() / (union | tool).sum())
-            out.append(best)
+    parts, tools = pieces(d.tensors["part_map"]), pieces(d.tensors["tool_map"])
+    ends = [
+        set_at_ends(poses_of(parts[k], zoom), tools[s]) for k, s in enumerate(d.part_of.tolist())
+    ]
+    out = []
+    for (i, j), s in zip(d.rows.tolist(), d.owner.tolist(), strict=True):
+        best, tool = 0.0, tools[s]
+        for a, b in ((ends[i][0], ends[j][1]), (ends[i][1], ends[j][0])):
+            if tool.any() and a is not None and b is not None:
+                union = a | b
+                best = max(best, (union & tool).sum() / (union | tool).sum())
+        out.append(best)
     return torch.tensor(out, dtype=torch.float32)
 
 
@@ -151,8 +141,7 @@ def rule(name: str, d: Set, score: torch.Tensor, wrong: torch.Tensor, picks: tup
     top_of, target_of = picks
     n = len(d.counts)
     better = (score[target_of[wrong]] > score[top_of[wrong]]).float().mean()
-    best = torch.full((n,), -torch.inf).scatter_reduce(0, d.owner, score, reduce="amax")
-    alone = float(((score == best[d.owner]) & d.right).sum()) / n
+    alone = float((top_pairs(score, d.owner, n) & d.right).sum()) / n
     print(f"{name}: the target above the wrong pick in {better:.1%}, alone chooses {alone:.1%}")
 
 
@@ -173,10 +162,7 @@ def main() -> None:
     n = len(d.counts)
     if len(samples) != n:
         raise SystemExit(f"{len(samples)} samples in --shards, {n} in --val")
-    best = torch.full((n,), -torch.inf).scatter_reduce(0, d.owner, logits, reduce="amax")
-    top = logits == best[d.owner]
-    first = torch.tensor([0, *d.counts]).cumsum(0)[:-1]
-    rows = part_rows(d)
+    top = top_pairs(logits, d.owner, n)
     top_of = torch.zeros(n, dtype=torch.long).scatter(0, d.owner[top], torch.nonzero(top)[:, 0])
     target_of = torch.zeros(n, dtype=torch.long).scatter(
         0, d.owner[d.right], torch.nonzero(d.right)[:, 0]
@@ -185,7 +171,7 @@ def main() -> None:
     kept, taken, zero = Counter(), Counter(), 0
     for i in wrong:
         s, j = samples[i], int(top_of[i])
-        chosen = [s.parts[int(r - first[i])] for r in rows[j]]
+        chosen = [s.parts[int(r - d.first[i])] for r in d.rows[j]]
         target = set(s.target.parts)
         kept[sum(p.index in target for p in chosen)] += 1
         for p in chosen:
@@ -202,9 +188,7 @@ def main() -> None:
     composed = composition_error(d)
     rule("sizes composed in the tool's frame", d, -composed.sum(1), idx, picks)
     print(f"the target's x extents miss the tool's by {composed[d.right, 0].median():.1%} (median)")
-    maps = {k: np.concatenate([np.load(p)[k] for p in a.val.split(",")]) for k in MAPS}
-    silhouettes = silhouette_iou(d, maps["part_map"], maps["tool_map"])
-    rule("silhouettes set at the tool's ends", d, silhouettes, idx, picks)
+    rule("silhouettes set at the tool's ends", d, silhouette_iou(d), idx, picks)
     p_top = segment_log_softmax(logits, d.owner).exp()[top]
     sure = p_top > 0.9
     right_top = d.right[top]
