@@ -13,6 +13,9 @@ early-stopped on a second and scored on a third (`fit`), each adding its logit t
   sizes, so that it can tell a part's height from its width whichever way it lies;
 - `composed`: the size term with the pair's sums (a + b - tool of lengths, areas, volumes) and
   its parts' difference of width given to its score;
+- `family`: the pairs' family term (`model/families.py`): each object's tool family learned
+  from the labels' (the cache's `*_family`) on its vector and sizes, and a pair's logit from
+  whether its parts are of the tool's family, which `--save` puts into the model;
 - `fitness`: a change to the model's fitness head (linear on each pair's vector, from zero),
   fitted with the size term (`size+fitness`): the head was trained for fewer passes than its
   samples hold; `--save` adds it to the head.
@@ -26,8 +29,8 @@ winner). Both need a cache that holds each pair's fitness.
 
     .venv/bin/python bench/pairs/pair_probe.py cache --ckpt C --shards S --limit N --out F.npz
     .venv/bin/python bench/pairs/pair_probe.py fit --train A.npz --val B.npz --test C.npz \
-        --probe size|shape|maps|posed|composed|size+fitness|none [--alone] [--seed S] \
-        [--pair-loss target|sampled|graded]
+        --probe size|shape|maps|posed|composed|family|size+family|size+fitness|none [--alone] \
+        [--seed S] [--pair-loss target|sampled|graded]
 """
 
 from __future__ import annotations
@@ -38,7 +41,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy import stats
 from tcmodel.checkpoint import read_checkpoint
+from tcmodel.config import FAMILY_NAMES
+from tcmodel.data import family_index
+from tcmodel.model.families import FamilyPairs, family_loss, same_family
 from tcmodel.model.geometry import CropNet
 from tcmodel.model.pairs import enumerate_pairs, pair_rows, segment_log_softmax
 from tcmodel.model.shape_pairs import ShapePairs
@@ -47,7 +54,7 @@ from tcmodel.model.tcgrcnn import SHAPE_DIM, SIZE_HIDDEN
 from tcmodel.predict import load
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
-from realign import save_with_record, with_pair_size
+from realign import save_with_record, with_terms
 from relative_look import recorded_maps, to_crop
 from two_stage import cache_and_fit, on_labels_boxes
 
@@ -70,9 +77,12 @@ def cache(a) -> None:
             "logit",
             "fitness",
             "pair_feat",
+            "tool_family",
+            "part_family",
             *(f"{r}_{o}" for r in ("tool", "part") for o in objects),
         )
     }
+    families = predictor.cfg.families
     for _, s, out, order in on_labels_boxes(predictor, a.shards, a.limit):
         poses, tool = out.objects.part_poses, out.objects.tool_poses
         rows["counts"].append(len(s.parts))
@@ -88,6 +98,8 @@ def cache(a) -> None:
         rows["part_size"].extend(poses.sizes.numpy())
         rows["tool_face"].append(face_probabilities(tool.logits)[0].numpy())
         rows["part_face"].extend(face_probabilities(poses.logits).numpy())
+        rows["tool_family"].extend(family_index([s.tool.family], families).numpy())
+        rows["part_family"].extend(family_index([p.family for p in s.parts], families).numpy())
     arrays = {k: np.asarray(v) for k, v in rows.items()}
     arrays["levels"] = model.geometry.levels.numpy()
     for k in ("tool_map", "part_map", "tool_emb", "part_emb", "pair_feat"):
@@ -149,6 +161,9 @@ class Set:
                 self.tensors[f"{r}_posed"] = torch.cat(
                     [self.tensors[f"{r}_size"], self.tensors[f"{r}_face"]], 1
                 )
+        for r in ("tool", "part"):  # each object's family, an index into FAMILY_NAMES
+            if f"{r}_family" in z:
+                self.tensors[f"{r}_family"] = torch.as_tensor(z[f"{r}_family"]).long()
         self.part_of = torch.repeat_interleave(
             torch.arange(len(self.counts)), torch.tensor(self.counts)
         )
@@ -244,6 +259,33 @@ class ComposedSizes(ShapePairs):
         return torch.cat(orders, -1).logsumexp(-1)
 
 
+class FamilyProbe(torch.nn.Module):
+    """The pairs' family term (`model/families.py`), with its classifiers' loss on the cached
+    objects' families kept for the fit to add to the pair loss."""
+
+    def __init__(self, joint: bool) -> None:
+        super().__init__()
+        self.term = FamilyPairs(SHAPE_DIM, SIZE_DIM, len(FAMILY_NAMES), detach=not joint)
+        self.loss = torch.zeros(())
+
+    def forward(self, part_emb, part_size, tool_emb, tool_size, part_family, tool_family, *pairs):
+        logit, part_logits, tool_logits = self.term(
+            part_emb, part_size, tool_emb, tool_size, *pairs
+        )
+        self.loss = family_loss(part_logits, part_family) + family_loss(tool_logits, tool_family)
+        return logit
+
+
+# what the family probe reads, in FamilyProbe.forward's order
+FAMILY_ROWS = (
+    ("part", "emb"),
+    ("part", "size"),
+    ("tool", "emb"),
+    ("tool", "size"),
+    ("part", "family"),
+    ("tool", "family"),
+)
+
 # a probe's term -> the cache's rows
 KINDS = {"size": "size", "shape": "emb", "maps": "map", "posed": "posed", "composed": "size"}
 
@@ -276,6 +318,7 @@ class Terms(torch.nn.Module):
             "fitness": lambda: FitnessChange(train.tensors["pair_feat"].shape[1]),
             "posed": lambda: ShapePairs(SIZE_DIM + FACES, hidden),
             "composed": lambda: ComposedSizes(hidden),
+            "family": lambda: FamilyProbe(a.family_joint),
         }
         self.terms = torch.nn.ModuleDict({k: made[k]() for k in kinds})
 
@@ -297,6 +340,9 @@ def inputs(kinds: list[str], d: Set, samples: torch.Tensor) -> tuple:
     }
     if "fitness" in kinds:
         objects["fitness"] = (d.tensors["pair_feat"][keep],)
+    if "family" in kinds:
+        rows = {"part": parts, "tool": samples}
+        objects["family"] = tuple(d.tensors[f"{r}_{k}"][rows[r]] for r, k in FAMILY_ROWS)
     return (objects, pairs, owner, counts), keep
 
 
@@ -343,6 +389,7 @@ def fit(a) -> None:
             logits = base + net(*args)
             fitness = train.fitness[keep] if train.fitness is not None else None
             loss = pair_loss(a, logits, args[2], train.right[keep], fitness) / len(samples)
+            loss = loss + sum(t.loss for t in net.terms.values() if isinstance(t, FamilyProbe))
             hits += top_right(logits, args[2], train.right[keep], len(samples))
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -359,10 +406,32 @@ def fit(a) -> None:
     name = f"{a.probe}{' alone' if a.alone else ''}"
     val_s, test_s = (scores(net, kinds, d, a.alone) for d in (val, test))
     print(f"{name}: val {val.report(val_s)} test {test.report(test_s)}")
+    if "family" in net.terms:
+        print(f"families, val: {family_accuracy(net.terms['family'].term, val)}")
     if a.scores:  # each pair's logit, to compare or average probes afterwards
         np.savez_compressed(a.scores, val=val_s.numpy(), test=test_s.numpy())
     if a.save:
-        save_size_term(a, net)
+        save_terms(a, net)
+
+
+@torch.no_grad()
+def family_accuracy(term: FamilyPairs, d: Set) -> str:
+    """How often the family term's classifiers name each object's family, and how well each
+    part's probability of being of the tool's family ranks the parts that are above those that
+    are not (the area under the ROC curve)."""
+    term.eval()
+    t, p = d.tensors, term.part(d.tensors["part_emb"], d.tensors["part_size"])
+    tool = term.tool(t["tool_emb"], t["tool_size"])
+    same = same_family(p, tool, d.counts).numpy()
+    truth = (t["part_family"] == t["tool_family"][d.part_of]).numpy()
+    ranks = stats.rankdata(same)
+    n1, n0 = truth.sum(), (~truth).sum()
+    auc = (ranks[truth].sum() - n1 * (n1 + 1) / 2) / (n1 * n0)
+    return (
+        f"parts {(p.argmax(1) == t['part_family']).float().mean():.3f}, tools "
+        f"{(tool.argmax(1) == t['tool_family']).float().mean():.3f}, the parts of the tool's "
+        f"family ranked above the others: AUC {auc:.3f}"
+    )
 
 
 def pair_loss(
@@ -407,6 +476,7 @@ def check_rows(kinds: list[str], sets: dict[str, tuple[str, Set]]) -> None:
     needs = {
         "fitness": ("pair_feat", "pair vectors"),
         "posed": ("part_posed", "face probabilities"),
+        "family": ("part_family", "families"),
     }
     for kind, (row, what) in needs.items():
         for name, (path, d) in sets.items():
@@ -417,44 +487,55 @@ def check_rows(kinds: list[str], sets: dict[str, tuple[str, Set]]) -> None:
                 )
 
 
+SAVABLE = {"size": "pair_size", "family": "pair_family", "fitness": None}  # kind -> its flag
+
+
 def check_save(a) -> None:
-    """Refuse a `--save` that could not be the model's term before fitting, not after."""
-    if a.probe not in ("size", "size+fitness") or a.alone or a.hidden != SIZE_HIDDEN:
+    """Refuse a `--save` that could not be the model's terms before fitting, not after."""
+    kinds = set(a.probe.split("+"))
+    if not kinds <= set(SAVABLE) or kinds == {"fitness"} or a.alone or a.hidden != SIZE_HIDDEN:
         raise SystemExit(
-            f"--save: only the size probe (with or without the fitness head's change), beside "
-            f"the model's logit, of width {SIZE_HIDDEN} is the model's"
+            f"--save: only the size and family probes (with or without the fitness head's "
+            f"change), beside the model's logit, of width {SIZE_HIDDEN} are the model's"
         )
     if a.size_log or a.sorted_extents:
         raise SystemExit("--save: the model's size term reads the sizes as they are measured")
     if not a.ckpt:
         raise SystemExit("--save needs --ckpt, the model the caches were made with")
-    if read_checkpoint(a.ckpt)["config"].pair_size:
-        raise SystemExit(
-            f"--save: {a.ckpt} has a size term already, so its cached logits hold it: fit on the "
-            "caches of a model without one"
-        )
+    cfg = read_checkpoint(a.ckpt)["config"]
+    for kind in sorted(kinds - {"fitness"}):
+        if getattr(cfg, SAVABLE[kind]):
+            raise SystemExit(
+                f"--save: {a.ckpt} has a {kind} term already, so its cached logits hold it: fit "
+                "on the caches of a model without one"
+            )
 
 
-def save_size_term(a, net: torch.nn.Module) -> None:
-    """The fitted size term put into the model the caches came from, as its `pair_size`: the
-    probe is that module, fed the sizes the model measures, beside the model's own logit."""
-    saved, model = with_pair_size(a.ckpt, pair_size=True)
-    model.pair_size.load_state_dict(net.terms["size"].state_dict())
+def save_terms(a, net: torch.nn.Module) -> None:
+    """The fitted terms put into the model the caches came from: each probe is that model's
+    module (`pair_size`, `pair_family`), fed what the model measures, beside its own logit."""
+    saved, model = with_terms(
+        a.ckpt, pair_size="size" in net.terms, pair_family="family" in net.terms
+    )
+    if "size" in net.terms:
+        model.pair_size.load_state_dict(net.terms["size"].state_dict())
+    if "family" in net.terms:
+        model.pair_family.load_state_dict(net.terms["family"].term.state_dict())
     if "fitness" in net.terms:
         change = net.terms["fitness"].linear
         with torch.no_grad():
             model.heads.fitness.weight += change.weight
             model.heads.fitness.bias += change.bias
+    names = {"size": "the pairs' size term", "family": "the pairs' family term",
+             "fitness": "a change to the fitness head"}  # fmt: skip
     save_with_record(
         a.save,
         saved,
         model,
-        "size_term",
-        f"bench/pairs/pair_probe.py: the pairs' size term"
-        f"{' and a change to the fitness head' if 'fitness' in net.terms else ''} fitted on the "
-        f"cached outputs of "
-        f"{a.train}, {a.epochs} epochs of batch {a.batch} at lr {a.lr}, seed {a.seed}, "
-        f"early-stopped on {a.val}",
+        "size_term" if "family" not in net.terms else "pair_terms",
+        f"bench/pairs/pair_probe.py: {' and '.join(names[k] for k in net.terms)} fitted on the "
+        f"cached outputs of {a.train}, {a.epochs} epochs of batch {a.batch} at lr {a.lr}, seed "
+        f"{a.seed}, early-stopped on {a.val}",
     )
     print(a.save)
 
@@ -464,14 +545,21 @@ def main() -> None:
     fit_p.add_argument(
         "--probe",
         default="size",
-        help="none, or the terms to fit, joined by +: size, shape, maps, posed, composed, fitness "
-        "(e.g. size+maps)",
+        help="none, or the terms to fit, joined by +: size, shape, maps, posed, composed, family, "
+        "fitness (e.g. size+family)",
     )
     fit_p.add_argument("--alone", action="store_true", help="the probe's logit alone")
     fit_p.add_argument("--epochs", type=int, default=20)
     fit_p.add_argument("--ckpt", help="with --save: the model the caches were made with")
-    fit_p.add_argument("--save", help="the model with the fitted size term as its own -> CKPT")
+    fit_p.add_argument(
+        "--save", help="the model with the fitted size or family terms as its own -> CKPT"
+    )
     fit_p.add_argument("--scores", help="the val and test sets' pair logits -> NPZ")
+    fit_p.add_argument(
+        "--family-joint",
+        action="store_true",
+        help="the family probe's classifiers learn from the pair loss too, not only the families",
+    )
     fit_p.add_argument(
         "--hidden", type=int, default=SIZE_HIDDEN, help="the size and shape terms' width"
     )

@@ -18,16 +18,17 @@ from tcmodel.data import ShardDataset, collate
 from tcmodel.model import TCGRCNN
 
 
-def with_pair_size(path: str, pair_size: bool) -> tuple[dict, TCGRCNN]:
-    """A whole model's checkpoint and its model, with a new (untrained) pairs' size term when
-    `pair_size` and the checkpoint has none."""
+def with_terms(path: str, **terms: bool) -> tuple[dict, TCGRCNN]:
+    """A whole model's checkpoint and its model, with a new (untrained) module for each pair
+    term set true in `terms` (`pair_size=True`, `pair_family=True`) that the checkpoint lacks."""
     saved = read_checkpoint(path)
-    if not pair_size or saved["config"].pair_size:
+    new = {k: True for k, on in terms.items() if on and not getattr(saved["config"], k)}
+    if not new:
         return saved, build_model(saved)
-    saved["config"] = dataclasses.replace(saved["config"], pair_size=True)
+    saved["config"] = dataclasses.replace(saved["config"], **new)
     model = TCGRCNN(saved["config"])
     missing, unexpected = model.load_state_dict(saved["model"], strict=False)
-    if unexpected or any(not k.startswith("pair_size.") for k in missing):
+    if unexpected or any(not k.startswith(tuple(f"{n}." for n in new)) for k in missing):
         raise SystemExit(f"{path}: missing {missing}, unexpected {unexpected}")
     saved["model_config"] = saved["config"].to_dict()
     return saved, model
@@ -60,7 +61,7 @@ def main() -> None:
     a = p.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(1)
-    saved, model = with_pair_size(a.ckpt, a.pair_size)
+    saved, model = with_terms(a.ckpt, pair_size=a.pair_size)
     cfg = saved["config"]
     model.requires_grad_(False)
     trained = [model.heads, model.pair_shape, *filter(None, [model.pair_size])]

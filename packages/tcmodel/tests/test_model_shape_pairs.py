@@ -42,13 +42,24 @@ def test_the_shape_term_needs_the_table_frame_branch():
     del old["pair_shape"]  # a checkpoint from before the term builds without it
     assert not ModelConfig.from_dict(old).pair_shape
 
-    def flags(geometry, pair_shape=None, pair_size=None):
+    def flags(geometry, pair_shape=None, pair_size=None, pair_family=None):
         return model_overrides(
-            argparse.Namespace(geometry=geometry, pair_shape=pair_shape, pair_size=pair_size)
+            argparse.Namespace(
+                geometry=geometry,
+                pair_shape=pair_shape,
+                pair_size=pair_size,
+                pair_family=pair_family,
+            )
         )
 
     assert flags(None) == {}
-    assert flags("crop") == {"geometry": "crop", "pair_shape": False, "pair_size": False}
+    assert flags("crop") == {
+        "geometry": "crop",
+        "pair_shape": False,
+        "pair_size": False,
+        "pair_family": False,
+    }
+    assert flags(None, pair_family=True) == {"pair_family": True}
     assert flags("table", False) == {"geometry": "table", "pair_shape": False}
     assert flags(None, pair_size=False) == {"pair_size": False}
     with pytest.raises(ConfigError, match="pair_size reads the table-frame branch"):

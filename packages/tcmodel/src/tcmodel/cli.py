@@ -22,7 +22,7 @@ def model_overrides(args: argparse.Namespace) -> dict[str, object]:
     out: dict[str, object] = {}
     if args.geometry:
         out["geometry"] = args.geometry
-    for name in ("pair_shape", "pair_size"):
+    for name in ("pair_shape", "pair_size", "pair_family"):
         if getattr(args, name) is not None:
             out[name] = getattr(args, name)
         elif args.geometry not in (None, "table"):
@@ -56,6 +56,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="add the size term (each object's extents in metres) to each pair's fitness "
         "(default: on with the table-frame branch, which it needs; docs/model.md, 'The pairs' "
         "size term')",
+    )
+    p.add_argument(
+        "--pair-family",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="learn each object's tool family from the labels and add whether each part is of "
+        "the tool's family to each pair's fitness (needs the table-frame branch; docs/model.md, "
+        "'The pairs' family term')",
     )
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch-size", type=int, default=4)

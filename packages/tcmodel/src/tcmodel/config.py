@@ -29,6 +29,15 @@ PAPER_NAMES = {
 GEOMETRIES = ("table", "crop", "heads")
 REFERENCE_WIDTH = 640  # the paper's SR sides and anchor sizes are given at 640x480
 FPN_LEVELS = 3  # the trunk's layer1..3
+# tcgen's tool families (`tcgen.tools.FAMILIES`, sorted) and its standalone distractor parts'
+# (`PRIMITIVES`), which the pairs' family term tells apart; written out so that a checkpoint's
+# config keeps the list it was trained with
+FAMILY_NAMES = (
+    "awl", "axe", "brush", "chisel", "combo_L", "combo_T", "combo_X", "file", "hammer", "hoe",
+    "knife", "ladle", "mallet", "pickaxe", "rake", "saw", "scraper", "screwdriver", "spatula",
+    "spoon", "squeegee", "trowel", "wrench",
+    "primitive_I", "primitive_L", "primitive_T", "primitive_X",
+)  # fmt: skip
 
 
 class ConfigError(ValueError):
@@ -123,6 +132,10 @@ class ModelConfig:
     # and from each object's sizes in metres along and across its heading (model/sizes.py):
     # on for new models since a whole-model run measured it (docs/model.md)
     pair_size: bool = True
+    # and from whether each part is of the tool's family, each object's family learned from the
+    # labels' (model/families.py, docs/model.md "The pairs' family term")
+    pair_family: bool = False
+    families: tuple[str, ...] = FAMILY_NAMES
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -136,7 +149,7 @@ class ModelConfig:
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
         if self.geometry not in GEOMETRIES:
             raise ConfigError(f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}")
-        for name in ("pair_shape", "pair_size"):
+        for name in ("pair_shape", "pair_size", "pair_family"):
             if getattr(self, name) and self.geometry != "table":
                 raise ConfigError(
                     f"{name} reads the table-frame branch: it needs geometry 'table', not "
@@ -206,6 +219,7 @@ class ModelConfig:
         kw.setdefault("sr_units", "pixels")  # and before metric squares
         kw.setdefault("pair_shape", False)  # and before the pairs' shape term
         kw.setdefault("pair_size", False)  # and before the size term
+        kw.setdefault("pair_family", False)  # and before the family term
         kw.setdefault("table_refine", 0.0)  # and before the attach close-up
         return cls(**kw)
 

@@ -22,6 +22,8 @@ from tcgen import Sample
 from tcgen.sample import READABLE_VERSIONS, SCHEMA_VERSION
 from torch.utils.data import IterableDataset, get_worker_info
 
+from .config import FAMILY_NAMES
+from .model.families import UNKNOWN
 from .model.table import Views
 from .model.transform import prepare_depth, scale_boxes, scale_intrinsics, scale_points
 from .symmetry import Symmetry, label_equivalents, tool_turns
@@ -139,6 +141,7 @@ def encode(
     augment: Augment | None = None,
     rng: np.random.Generator | None = None,
     shuffle_parts: bool = False,
+    families: Sequence[str] = FAMILY_NAMES,
 ) -> dict[str, Any]:
     """One sample -> {"tool", "parts": (1, h, w) inputs, "target": labels in input pixels, "meta"}.
 
@@ -146,6 +149,7 @@ def encode(
     RPN's score order, so the pair branch must not learn anything from the order of the labels.
 
     Pair labels are reordered to the model's pair order: (0,1), (0,2), ..., (1,2), ...
+    Each object's family is its index in `families` (the model's), `UNKNOWN` if not there.
     """
     tool, (sx, sy), tool_table = prepare_depth(sample.tool_depth, input_size, depth_scale)
     parts_image, _, parts_table = prepare_depth(sample.parts_depth, input_size, depth_scale)
@@ -212,6 +216,8 @@ def encode(
         "obj_xyz": obj_xyz,  # camera frame, metres: what the table-frame branch regresses
         "obj_valid": obj_valid,
         "tool_q": torch.tensor(sample.tool.pose.orientation, dtype=torch.float32),
+        "tool_family": family_index([sample.tool.family], families)[0],
+        "part_families": family_index([p.family for p in parts], families),
         "tool_turns": torch.tensor(
             tool_turns(sample.tool.pose.orientation, Symmetry.parse(sample.tool.symmetry)),
             dtype=torch.float32,
@@ -235,6 +241,12 @@ def encode(
         "native_size": (sample.camera.width, sample.camera.height),
     }
     return {"tool": tool, "parts": parts_image, "target": target, "views": views, "meta": meta}
+
+
+def family_index(names: Sequence[str], families: Sequence[str]) -> torch.Tensor:
+    """Each name's index in `families`, `UNKNOWN` (no family loss) where it is not one."""
+    index = {f: k for k, f in enumerate(families)}
+    return torch.tensor([index.get(n, UNKNOWN) for n in names], dtype=torch.long)
 
 
 def pad_equivalents(
@@ -395,6 +407,7 @@ class ShardDataset(IterableDataset):
         world_size: int | None = None,
         reader: Callable[[Path], Reader] = open_reader,
         paths: Sequence[Path] | None = None,
+        families: Sequence[str] = FAMILY_NAMES,
     ) -> None:
         super().__init__()
         self.paths = list(paths) if paths is not None else resolve(shards)
@@ -414,7 +427,7 @@ class ShardDataset(IterableDataset):
         self.input_size = tuple(input_size)
         self.depth_scale = depth_scale
         self.shuffle, self.buffer, self.seed, self.epochs = shuffle, buffer, seed, epochs
-        self.augment, self.keep_sample = augment, keep_sample
+        self.augment, self.keep_sample, self.families = augment, keep_sample, families
         r, w = distributed_rank()
         self.rank = r if rank is None else rank
         self.world_size = w if world_size is None else world_size
@@ -453,7 +466,13 @@ class ShardDataset(IterableDataset):
                 sample = readers[shard][self.scenes[shard][k]]
                 rng = np.random.default_rng([self.seed, epoch, consumer, pos])
                 item = encode(
-                    sample, self.input_size, self.depth_scale, self.augment, rng, self.shuffle
+                    sample,
+                    self.input_size,
+                    self.depth_scale,
+                    self.augment,
+                    rng,
+                    self.shuffle,
+                    self.families,
                 )
                 item["meta"]["stream"] = (consumer, epoch, pos)
                 item["meta"]["shard"] = str(self.paths[shard])

@@ -139,6 +139,9 @@ class Prediction:
     quaternions: np.ndarray  # (P, 2, 4)
     # (P, 2, 3) camera-frame attach points in metres, from a model that knows them in 3D
     attach_xyz: np.ndarray | None = None
+    # from a model with the pairs' family term: the family each object is most likely of, and
+    # that probability (the tool's first, then each part's)
+    families: list[tuple[str, float]] | None = None
 
 
 @dataclass

@@ -24,8 +24,11 @@ from .model.table import Views
 from .model.transform import prepare_depth, scale_boxes, scale_intrinsics
 
 
-def to_native(out: dict[str, Any], scale: tuple[float, float]) -> Prediction:
-    """One sample's `TCOutput.sample(s)` (input pixels) -> a `Prediction` in native pixels."""
+def to_native(
+    out: dict[str, Any], scale: tuple[float, float], families: Sequence[str] = ()
+) -> Prediction:
+    """One sample's `TCOutput.sample(s)` (input pixels) -> a `Prediction` in native pixels;
+    `families` names the family term's classes, where the model has one."""
     sx, sy = scale
     box = np.array([sx, sy, sx, sy])
     uv = out["attach_uv"].numpy().astype(np.float64)
@@ -45,7 +48,14 @@ def to_native(out: dict[str, Any], scale: tuple[float, float]) -> Prediction:
         quaternions=q,
         # metres in the camera frame: the same at any input size
         attach_xyz=out["attach_xyz"].numpy().astype(np.float64) if "attach_xyz" in out else None,
+        families=likeliest(out["families"], families) if "families" in out else None,
     )
+
+
+def likeliest(logits: torch.Tensor, families: Sequence[str]) -> list[tuple[str, float]]:
+    """(N, F) family logits -> each object's likeliest family and its probability."""
+    p, k = logits.float().softmax(1).max(1)
+    return [(families[int(i)], round(float(q), 4)) for q, i in zip(p, k, strict=True)]
 
 
 def _listed(point: np.ndarray | None) -> list[float] | None:
@@ -83,7 +93,7 @@ class Result:
 
     def to_dict(self) -> dict[str, Any]:
         p = self.prediction
-        return {
+        out = {
             "tool": {"box": p.tool_box.round(2).tolist(), "score": float(p.tool_score)},
             "parts": [
                 {"index": i, "box": b.round(2).tolist(), "score": float(s)}
@@ -91,6 +101,10 @@ class Result:
             ],
             "pairs": self.ranked(),
         }
+        if p.families is not None:  # {"family": name, "family_p": its probability}
+            for item, (name, q) in zip([out["tool"], *out["parts"]], p.families, strict=True):
+                item["family"], item["family_p"] = name, q
+        return out
 
 
 def as_camera(camera: Camera | dict | None) -> Camera | None:
@@ -124,7 +138,7 @@ class Predictor:
         pixels) replace the detections: the pairs are those boxes' pairs, in their order."""
         camera = as_camera(camera)
         out, scale = self.outputs(tool_depth, parts_depth, camera, boxes)
-        return Result(to_native(out.sample(0), scale), parts_depth, camera)
+        return Result(to_native(out.sample(0), scale, self.cfg.families), parts_depth, camera)
 
     @torch.inference_mode()
     def outputs(

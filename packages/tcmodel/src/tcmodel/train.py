@@ -31,7 +31,16 @@ from .model import TCGRCNN
 from .model.losses import PAIR_LOSSES
 from .predict import Predictor
 
-LOSS_KEYS = ("rpn_objectness", "rpn_box", "box_class", "box_reg", "fitness", "attach", "quaternion")
+LOSS_KEYS = (
+    "rpn_objectness",
+    "rpn_box",
+    "box_class",
+    "box_reg",
+    "fitness",
+    "attach",
+    "quaternion",
+    "family",
+)
 CSV_FIELDS = ("step", "loss", *LOSS_KEYS, "lr", "samples_per_s", "val_ats")
 
 
@@ -390,6 +399,7 @@ def make_loader(
             buffer=args.buffer,
             seed=args.seed,
             augment=Augment() if args.augment else None,
+            families=cfg.families,
         )
     dataset.resume(run.data_state)
     return DataLoader(

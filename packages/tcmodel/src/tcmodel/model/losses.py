@@ -3,7 +3,9 @@
 - fitness: a softmax cross-entropy over all pairs of one sample with the target pair as the
   class, because which pair is best depends on the others on the table, not on a pair alone;
 - attach: L1 on the attach points in units of each part's RoI, only on pairs with fitness > 0;
-- quaternion: L1 to the nearer of q and -q (both are the same rotation), same pairs.
+- quaternion: L1 to the nearer of q and -q (both are the same rotation), same pairs;
+- family (with the pairs' family term): the cross-entropy of each object's family, over the
+  objects whose family the model knows (not the detector's false boxes).
 
 A symmetric part or tool has several labels that build the same tool (`tcmodel.symmetry`); the
 targets list them, padded, and both geometry losses are taken to the nearest of them: for each
@@ -26,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .families import family_loss
 from .geometry import ObjectGeometry
 from .output import TCOutput
 from .pairs import segment_log_softmax
@@ -158,15 +161,23 @@ def fitness_loss(log_scores: Tensor, target_rows: Tensor) -> Tensor:
     return -log_scores[target_rows].mean()
 
 
-PAIR_LOSSES = ("fitness", "attach", "quaternion")  # what `Criterion` returns, by name
+# what `Criterion` returns, by name (family only for a model with the family term)
+PAIR_LOSSES = ("fitness", "attach", "quaternion", "family")
 
 
 class Criterion(nn.Module):
     """Pair-branch losses from a `TCOutput` computed on ground-truth boxes."""
 
-    def __init__(self, fitness: float = 1.0, attach: float = 1.0, quaternion: float = 1.0) -> None:
+    def __init__(
+        self,
+        fitness: float = 1.0,
+        attach: float = 1.0,
+        quaternion: float = 1.0,
+        family: float = 1.0,
+    ) -> None:
         super().__init__()
-        self.weights = dict(zip(PAIR_LOSSES, (fitness, attach, quaternion), strict=True))
+        weights = (fitness, attach, quaternion, family)
+        self.weights = dict(zip(PAIR_LOSSES, weights, strict=True))
 
     def object_losses(
         self, objects: ObjectGeometry, targets: list[dict[str, Tensor]]
@@ -241,4 +252,8 @@ class Criterion(nn.Module):
             zero = (out.attach_uv.sum() + out.quaternions.sum()) * 0.0
             losses["attach"] = zero
             losses["quaternion"] = zero
+        if out.part_families is not None and out.tool_families is not None:
+            losses["family"] = family_loss(
+                out.part_families, torch.cat([t["part_families"] for t in targets])
+            ) + family_loss(out.tool_families, torch.stack([t["tool_family"] for t in targets]))
         return {k: v * self.weights[k] for k, v in losses.items()}

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+import torch
 from torch import Tensor
 
 if TYPE_CHECKING:
@@ -30,6 +31,9 @@ class TCOutput:
     # (P, 2, 3) camera-frame attach points, metres, where the geometry branch gives them in 3D
     attach_xyz: Tensor | None = None
     objects: ObjectGeometry | None = None  # the geometry branch's per-object outputs, if any
+    # the family term's logits over `ModelConfig.families`: (sum n, F) parts, (B, F) tools
+    part_families: Tensor | None = None
+    tool_families: Tensor | None = None
     losses: dict[str, Tensor] = field(default_factory=dict)
 
     def sample(self, s: int) -> dict[str, Any]:
@@ -45,6 +49,10 @@ class TCOutput:
         }
         if self.attach_xyz is not None:
             out["attach_xyz"] = self.attach_xyz[m].detach().cpu()
+        if self.part_families is not None and self.tool_families is not None:
+            first = sum(len(b) for b in self.part_boxes[:s])
+            parts = self.part_families[first : first + len(self.part_boxes[s])]
+            out["families"] = torch.cat([self.tool_families[s : s + 1], parts]).detach().cpu()
         if self.part_scores is not None and self.tool_scores is not None:
             out["part_scores"] = self.part_scores[s].detach().cpu()
             out["tool_score"] = self.tool_scores[s].detach().cpu()

@@ -132,7 +132,7 @@ class TableGeometry(nn.Module):
             pose, cfg.norm, width=width, channels=channels, cells=self.tool_cells
         )
         self.refine_side = cfg.table_refine
-        self.measure = cfg.pair_size
+        self.measure = cfg.pair_size or cfg.pair_family
         self.part_refine = None
         if self.refine_side:
             self.part_refine = CropNet(3, cfg.norm, width=width, channels=channels)

@@ -7,6 +7,8 @@ import torch
 from torch import Tensor
 from torchvision.ops import box_iou
 
+from .families import UNKNOWN
+
 # per-pair target entries, rows in the model's pair order (0,1), (0,2), ..., (1,2), ...
 PAIR_KEYS = (
     "fitness",
@@ -19,7 +21,7 @@ PAIR_KEYS = (
 )
 
 # per-part target entries, rows in the order of part_boxes
-PART_KEYS = ("obj_uv", "obj_q", "obj_xyz", "obj_valid")
+PART_KEYS = ("obj_uv", "obj_q", "obj_xyz", "obj_valid", "part_families")
 
 
 def jitter_boxes(boxes: Tensor, sigma: float, size: tuple[int, int]) -> Tensor:
@@ -65,7 +67,8 @@ def with_false_parts(target: dict[str, Tensor], extra: Tensor) -> dict[str, Tens
     for key in PART_KEYS:
         if key in target:
             v = target[key]
-            out[key] = torch.cat([v, v.new_zeros((f, *v.shape[1:]))])
+            pad = UNKNOWN if key == "part_families" else 0  # a false box is of no family
+            out[key] = torch.cat([v, v.new_full((f, *v.shape[1:]), pad)])
     out["target"] = rows[target["target"]]
     return out
 

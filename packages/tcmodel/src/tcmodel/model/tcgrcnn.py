@@ -10,6 +10,7 @@ from ..config import ModelConfig
 from .boxes import build_box_head
 from .detection import box_targets, propose_and_detect
 from .detector import Detector
+from .families import FamilyPairs
 from .geometry import GeometryBranch, assemble
 from .ggnn import build_relation
 from .heads import Heads
@@ -43,7 +44,8 @@ class TCGRCNN(nn.Module):
     four variants differ only in `rois` (square or original) and `relation`. The `geometry`
     branch (the table frame's, or the image plane's `crop`) gives the rotations and attach points
     where there is one, else the heads do; with `cfg.pair_shape` the table-frame branch's shape
-    vectors add `pair_shape`'s term to every pair's fitness logit.
+    vectors add `pair_shape`'s term to every pair's fitness logit, its sizes `pair_size`'s,
+    and with `cfg.pair_family` whether each part is of the tool's family `pair_family`'s.
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -66,6 +68,9 @@ class TCGRCNN(nn.Module):
         self.geometry = GEOMETRY_BRANCHES[cfg.geometry](cfg) if cfg.geometry != "heads" else None
         self.pair_shape = ShapePairs(SHAPE_DIM) if cfg.pair_shape else None
         self.pair_size = ShapePairs(SIZE_DIM, SIZE_HIDDEN) if cfg.pair_size else None
+        self.pair_family = (
+            FamilyPairs(SHAPE_DIM, SIZE_DIM, len(cfg.families)) if cfg.pair_family else None
+        )
         self.criterion = Criterion(**GEOMETRY_WEIGHTS) if self.geometry else Criterion()
 
     @property
@@ -207,6 +212,22 @@ class TCGRCNN(nn.Module):
                 part_v, tool_v = getattr(part_poses, name), getattr(tool_poses, name)
                 assert part_v is not None and tool_v is not None
                 logits = logits + term(part_v, tool_v, pairs, owner, counts)
+        part_families = tool_families = None
+        if self.pair_family is not None:
+            assert objects is not None and objects.part_poses is not None
+            parts_seen, tool_seen = objects.part_poses, objects.tool_poses
+            assert tool_seen is not None and parts_seen.sizes is not None
+            assert tool_seen.sizes is not None
+            term, part_families, tool_families = self.pair_family(
+                parts_seen.embedding,
+                parts_seen.sizes,
+                tool_seen.embedding,
+                tool_seen.sizes,
+                pairs,
+                owner,
+                counts,
+            )
+            logits = logits + term
         attach_xyz = None
         if objects is not None:
             attach_uv, scale, quaternions, attach_xyz = assemble(objects, pairs, owner, counts)
@@ -232,4 +253,6 @@ class TCGRCNN(nn.Module):
             quaternions=quaternions,
             attach_xyz=attach_xyz,
             objects=objects,
+            part_families=part_families,
+            tool_families=tool_families,
         )
