@@ -185,6 +185,7 @@ def main() -> None:
         table_face=a.table_face,
         pair_shape=a.geometry == "table",
         pair_size=False,  # the branch alone: no pair to size (and no sizes to measure)
+        pair_family=False,
     )
     branch = GEOMETRY_BRANCHES[a.geometry](cfg)
     if a.init:

@@ -37,7 +37,7 @@ def main() -> None:
     a = p.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(1)
-    cfg = model_config("tc-grcnn-sr", "small", pair_size=False)  # the shape term alone
+    cfg = model_config("tc-grcnn-sr", "small", pair_size=False, pair_family=False)  # shape alone
     branch, scorer = TableGeometry(cfg), ShapePairs(256)
     criterion = Criterion(**GEOMETRY_WEIGHTS)
     params = [*branch.parameters(), *scorer.parameters()]

@@ -30,8 +30,9 @@ SEED_STEPS=${SEED_STEPS:-1500}
 GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
 # AdamW with a cosine schedule rather than the paper's constant SGD (momentum 0.9, lr 0.001):
 # from scratch and with 1/60 of the paper's 120,000 steps it learns faster (docs/model.md).
-# The pairs' size term is on by default since 2026-12-23; the second and third editions were
-# trained without it: pass --no-pair-size to train or seeds to make their runs again
+# The pairs' size and family terms are on by default since 2026-12-23; the second and third
+# editions were trained without them: pass --no-pair-size --no-pair-family to train or seeds to
+# make their runs again
 TRAIN=(--preset small --steps "$STEPS" --batch-size 4 --optimizer adamw --lr 0.001
        --schedule cosine --warmup 200 --val "$REF/data/val" --val-every 1000 --val-samples 100
        --ckpt-every 250 --log-every 50 --no-progress)

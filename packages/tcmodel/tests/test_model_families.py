@@ -20,7 +20,8 @@ from tcmodel.synthetic import make_sample
 
 def test_the_models_families_are_tcgens():
     assert (*sorted(FAMILIES), *sorted(PRIMITIVES)) == FAMILY_NAMES
-    assert model_config("tc-grcnn-sr", "small").families == FAMILY_NAMES
+    cfg = model_config("tc-grcnn-sr", "small")
+    assert cfg.families == FAMILY_NAMES and cfg.pair_family  # on for new models
 
 
 def test_each_object_is_labelled_with_its_family_in_the_order_the_model_reads_it(

@@ -164,7 +164,7 @@ def test_a_crop_is_levelled_to_its_own_table():
 def test_checkpoints_from_before_the_branch_keep_their_heads():
     cfg = model_config("tc-grcnn-sr", "tiny")
     assert cfg.geometry == "table"
-    # written before the branch, so before the pairs' shape and size terms that read it
-    before = ("geometry", "pair_shape", "pair_size")
+    # written before the branch, so before the pairs' shape, size and family terms that read it
+    before = ("geometry", "pair_shape", "pair_size", "pair_family")
     old = {k: v for k, v in cfg.to_dict().items() if k not in before}
     assert type(cfg).from_dict(old).geometry == "heads"

@@ -36,7 +36,14 @@ def test_the_shape_term_needs_the_table_frame_branch():
     assert model_config("tc-grcnn-sr", "small").pair_shape
     with pytest.raises(ConfigError, match="pair_shape reads the table-frame branch"):
         model_config("tc-grcnn-sr", "small", geometry="crop")
-    crop = model_config("tc-grcnn-sr", "small", geometry="crop", pair_shape=False, pair_size=False)
+    crop = model_config(
+        "tc-grcnn-sr",
+        "small",
+        geometry="crop",
+        pair_shape=False,
+        pair_size=False,
+        pair_family=False,
+    )
     assert not crop.pair_shape
     old = model_config("tc-grcnn-sr", "small").to_dict()
     del old["pair_shape"]  # a checkpoint from before the term builds without it

@@ -51,7 +51,13 @@ def test_tiny_overfits_16_samples(tmp_path):
     trains the default model."""
     samples = [make_sample(1, i) for i in range(16)]
     summary, elapsed = overfit(
-        samples, tmp_path, steps=150, val_every=50, pair_shape=False, pair_size=False
+        samples,
+        tmp_path,
+        steps=150,
+        val_every=50,
+        pair_shape=False,
+        pair_size=False,
+        pair_family=False,
     )
     print(
         f"overfit (synthetic): best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s"

@@ -62,8 +62,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="learn each object's tool family from the labels and add whether each part is of "
-        "the tool's family to each pair's fitness (needs the table-frame branch; docs/model.md, "
-        "'The pairs' family term')",
+        "the tool's family to each pair's fitness (default: on with the table-frame branch, "
+        "which it needs; docs/model.md, 'The pairs' family term')",
     )
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--batch-size", type=int, default=4)

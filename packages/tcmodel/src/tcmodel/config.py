@@ -133,8 +133,9 @@ class ModelConfig:
     # on for new models since a whole-model run measured it (docs/model.md)
     pair_size: bool = True
     # and from whether each part is of the tool's family, each object's family learned from the
-    # labels' (model/families.py, docs/model.md "The pairs' family term")
-    pair_family: bool = False
+    # labels' (model/families.py): on for new models since whole-model runs measured it
+    # (docs/model.md, "The pairs' family term")
+    pair_family: bool = True
     families: tuple[str, ...] = FAMILY_NAMES
     extra: dict[str, Any] = field(default_factory=dict)
 
