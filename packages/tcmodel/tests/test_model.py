@@ -33,6 +33,7 @@ def test_shapes_and_gradients(variant, samples):
         "fitness",
         "attach",
         "quaternion",
+        "family",  # the pairs' family term, on for new models
     }
     loss = torch.stack(list(out.losses.values())).sum()
     assert torch.isfinite(loss)
@@ -51,6 +52,7 @@ def test_shapes_and_gradients(variant, samples):
         assert o["pairs"].shape == (math.comb(n, 2), 2)
         assert o["attach_uv"].shape == (math.comb(n, 2), 2, 2)
         assert o["quaternions"].shape == (math.comb(n, 2), 2, 4)
+        assert o["families"].shape == (1 + n, len(cfg.families))  # the tool's, then each part's
         assert torch.allclose(o["quaternions"].norm(dim=-1), torch.ones(1), atol=1e-5)
         assert float(o["scores"].sum()) == pytest.approx(1.0, abs=1e-5)
         assert o["tool_box"].shape == (1, 4)

@@ -45,7 +45,9 @@ class FamilyPairs(nn.Module):
     """Per-object shape vectors and sizes -> each object's family logits, and one logit per
     pair: `weight` x (log P(a is the tool's family) + log P(b is)). The probabilities are
     detached there, so the classifiers learn families from the family loss alone and the pair
-    loss learns only how much to trust them."""
+    loss learns only how much to trust them; `detach=False` lets the pair loss train them too,
+    which learned the training samples' pairs by heart (docs/model.md), and is kept to measure
+    it again."""
 
     def __init__(self, dim: int, sizes: int, families: int, detach: bool = True) -> None:
         super().__init__()
