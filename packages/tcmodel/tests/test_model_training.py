@@ -69,9 +69,10 @@ def test_tiny_overfits_16_samples(tmp_path):
 @pytest.mark.slow
 def test_tiny_overfits_16_generated_samples(generated_samples, tmp_path):
     """The same on 16 of tcgen's scenes (real part shapes, kinect noise), scored once, at the
-    end. The issue asks for ATS >= 0.9 within 90 s of one core: 350 steps took 85-88 s on a
-    loaded 2-core machine (docs/model.md); the time is printed, not asserted, as it depends on
-    the load."""
+    end. The issue asks for ATS >= 0.9 within 90 s of one core: 350 steps took 85-88 s before
+    the pairs' shape term and the table-frame branch's later looks, and take 152 s on one quiet
+    core today (142 s without the size and family terms; 200 or 250 steps reach only 0.44 and
+    0.88); the time is printed, not asserted, as it depends on the load."""
     summary, elapsed = overfit(generated_samples, tmp_path, steps=350, val_every=350)
     print(
         f"overfit (generated): best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s"
