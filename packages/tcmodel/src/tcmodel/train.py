@@ -31,16 +31,8 @@ from .model import TCGRCNN
 from .model.losses import PAIR_LOSSES
 from .predict import Predictor
 
-LOSS_KEYS = (
-    "rpn_objectness",
-    "rpn_box",
-    "box_class",
-    "box_reg",
-    "fitness",
-    "attach",
-    "quaternion",
-    "family",
-)
+# the detector's losses (model/rpn.py, model/detection.py), then the pair branch's
+LOSS_KEYS = ("rpn_objectness", "rpn_box", "box_class", "box_reg", *PAIR_LOSSES)
 CSV_FIELDS = ("step", "loss", *LOSS_KEYS, "lr", "samples_per_s", "val_ats")
 
 
