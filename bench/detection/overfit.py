@@ -1,9 +1,10 @@
 """The overfit test as a measurement: the tiny preset trained on the samples of one shard and
-scored on them (training ATS with the model's own boxes, box AP50), with any model config
-field overridden, for docs/model.md's table.
+scored on them (training ATS with the model's own boxes, box AP50, and ATS on the labels'
+boxes, which tells a detector still learning from a pair still learning), with any model
+config field overridden, for docs/model.md's tables.
 
     .venv/bin/python bench/detection/overfit.py --shard 16.mcap --out RUN --steps 350 \
-        [--lr 1e-3] [--seed 0] [--set rpn_post_nms=[120,60] box_sampling=2]
+        [--lr 1e-3] [--seed 0] [--detector-warmup 0] [--set rpn_post_nms=[120,60] box_sampling=2]
 
 The shard: `tcgen.generate.generate_sample(GeneratorConfig(resolution=(160, 120)), 21, i)` for
 i < 16 written with `tcgen.shards.write_shard`, the test's samples.
@@ -42,6 +43,7 @@ def main() -> None:
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--detector-warmup", type=int, default=0)
     p.add_argument("--val-every", type=int, default=50)
     p.add_argument("--set", nargs="*", default=[], help="model config KEY=JSON")
     a = p.parse_args()
@@ -64,12 +66,15 @@ def main() -> None:
         progress=False,
         log_every=25,
         seed=a.seed,
+        detector_warmup=a.detector_warmup,
         model_overrides=extra,
     )
     t0 = time.perf_counter()
     summary = train(args, dataset=ds, val_samples=lambda: samples)
     seconds = time.perf_counter() - t0
-    report = evaluate(load(a.out / "last.pt"), samples)
+    predictor = load(a.out / "last.pt")
+    report = evaluate(predictor, samples)
+    on_labels = evaluate(predictor, samples, gt_boxes=True)
     print(
         json.dumps(
             {
@@ -80,6 +85,7 @@ def main() -> None:
                 "ats": report["ats"],
                 "best_val_ats": summary["best_val_ats"],
                 "box_ap50": report["box_ap50"],
+                "gt_boxes_ats": on_labels["ats"],
                 "train_s": round(seconds, 1),
             }
         )

@@ -14,10 +14,12 @@ from tcmodel.synthetic import make_sample, memory_dataset
 from tcmodel.train import TrainArgs, TrainError, train
 
 
-def overfit(samples, out: Path, steps: int, val_every: int, **overrides) -> tuple[dict, float]:
+def overfit(
+    samples, out: Path, steps: int, val_every: int, lr: float = 1e-3, **overrides
+) -> tuple[dict, float]:
     """The tiny tc-grcnn-sr (its config's fields overridden by `overrides`) trained on
-    `samples` alone (AdamW, cosine, batch 4): the run's summary, whose best validation ATS is on
-    those same samples, and its seconds."""
+    `samples` alone (AdamW at `lr`, cosine, batch 4): the run's summary, whose best validation
+    ATS is on those same samples, and its seconds."""
     cfg = model_config("tc-grcnn-sr", "tiny")
     ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale)
     args = TrainArgs(
@@ -26,7 +28,7 @@ def overfit(samples, out: Path, steps: int, val_every: int, **overrides) -> tupl
         preset="tiny",
         steps=steps,
         batch_size=4,
-        lr=1e-3,
+        lr=lr,
         optimizer="adamw",
         schedule="cosine",
         warmup=20,
@@ -70,10 +72,11 @@ def test_tiny_overfits_16_samples(tmp_path):
 def test_tiny_overfits_16_generated_samples(generated_samples, tmp_path):
     """The same on 16 of tcgen's scenes (real part shapes, kinect noise), scored once, at the
     end. The issue asks for ATS >= 0.9 within 90 s of one core: 350 steps took 85-88 s before
-    the pairs' shape term and the table-frame branch's later looks, and take 152 s on one quiet
-    core today (142 s without the size and family terms; 200 or 250 steps reach only 0.44 and
-    0.88); the time is printed, not asserted, as it depends on the load."""
-    summary, elapsed = overfit(generated_samples, tmp_path, steps=350, val_every=350)
+    the pairs' shape term and the table-frame branch's later looks, and take 142-155 s on one
+    quiet core today; shorter runs miss boxes (200 steps reach 0.94 in one seed of three,
+    docs/model.md); the time is printed, not asserted, as it depends on the load. lr 2e-3 rather
+    than 1e-3: 1.0 in seeds 0 and 1 against 0.94 (one sample above the goal) in both."""
+    summary, elapsed = overfit(generated_samples, tmp_path, steps=350, val_every=350, lr=2e-3)
     print(
         f"overfit (generated): best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s"
     )
