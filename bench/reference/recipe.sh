@@ -8,9 +8,10 @@
 #   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) with seeds 0, 1, 2 (SEED_STEPS)
 #   bench/reference/recipe.sh eval            # Table I  -> $REF/table1{,_gt}.{json,md}
 #   bench/reference/recipe.sh sim             # Table II -> $REF/table2.{json,md}
+#   bench/reference/recipe.sh refit           # each run's pair terms fitted again -> refit.pt
 #   bench/reference/recipe.sh ship            # the best variant -> datasets/checkpoints/
 #
-# Seeds: training 10000, validation 20000, test 30000. tcgen derives every sample from
+# Seeds: training 10000, validation 20000 (and 22000: the 2,000 samples the refit stops on), test 30000. tcgen derives every sample from
 # (job seed, scene index), so the three sets share no sample; the test set is the paper's
 # 500 samples of 3 to 6 parts (tcgen's default --parts 3-6).
 set -euo pipefail
@@ -37,13 +38,14 @@ TRAIN=(--preset small --steps "$STEPS" --batch-size 4 --optimizer adamw --lr 0.0
        --schedule cosine --warmup 200 --val "$REF/data/val" --val-every 1000 --val-samples 100
        --ckpt-every 250 --log-every 50 --no-progress)
 
-stage=${1:?usage: recipe.sh data|train|seeds|eval|sim|ship [--resume]}
+stage=${1:?usage: recipe.sh data|train|seeds|eval|sim|refit|ship [--resume]}
 shift
 case "$stage" in
 data)
     "$BIN/tcgen" shard --n "$TRAIN_N" --seed 10000 --out "$REF/data/train" "${GEN[@]}"
     "$BIN/tcgen" shard --n 100 --seed 20000 --out "$REF/data/val" "${GEN[@]}"
     "$BIN/tcgen" shard --n 500 --seed 30000 --out "$REF/data/test" "${GEN[@]}"
+    "$BIN/tcgen" shard --n 2000 --seed 22000 --out "$REF/data/val_fit" "${GEN[@]}"
     ;;
 train)
     # four runs at once on one thread each: on 2 cores every run gets the same share of the
@@ -92,6 +94,24 @@ sim)
     done
     OMP_NUM_THREADS=1 "$BIN/tcrobot" sim "${args[@]}" --shards "$REF/data/test" \
         --out "$REF/table2.json" --workers "${WORKERS:-2}" --pictures "$REF/built"
+    ;;
+refit)
+    # each run's pairs' size and family terms taken out and fitted again on its cached outputs
+    # (REFIT_N training samples), early-stopped on the 2,000 of data/val_fit: a whole-model run
+    # underfits them (docs/model.md, "The two terms fitted again on the run's outputs")
+    P=bench/pairs
+    for v in $VARIANTS; do
+        run="$REF/$v"
+        "$BIN/python" "$P/strip_terms.py" --ckpt "$run/last.pt" --out "$run/stripped.pt"
+        for set in train:"${REFIT_N:-5000}" val_fit:2000 test:500; do
+            OMP_NUM_THREADS=1 "$BIN/python" "$P/pair_probe.py" cache --ckpt "$run/stripped.pt" \
+                --shards "$REF/data/${set%%:*}/*.mcap" --limit "${set##*:}" \
+                --out "$run/cache_${set%%:*}.npz"
+        done
+        OMP_NUM_THREADS=1 "$BIN/python" "$P/pair_probe.py" fit --train "$run/cache_train.npz" \
+            --val "$run/cache_val_fit.npz" --test "$run/cache_test.npz" --probe size+family \
+            --epochs "${REFIT_EPOCHS:-50}" --seed 0 --ckpt "$run/stripped.pt" --save "$run/refit.pt"
+    done
     ;;
 ship)
     # the exported file itself (float16 weights) is what eval.json scores
