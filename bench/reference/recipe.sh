@@ -11,9 +11,10 @@
 #   bench/reference/recipe.sh refit           # each run's pair terms fitted again -> refit.pt
 #   bench/reference/recipe.sh ship            # the best variant -> datasets/checkpoints/
 #
-# Seeds: training 10000, validation 20000 (and 22000: the 2,000 samples the refit stops on), test 30000. tcgen derives every sample from
-# (job seed, scene index), so the three sets share no sample; the test set is the paper's
-# 500 samples of 3 to 6 parts (tcgen's default --parts 3-6).
+# Seeds: training 10000, validation 20000 (and 22000, val_fit: the 2,000 samples the refit
+# stops on), test 30000. tcgen derives every sample from (job seed, scene index), so the four
+# sets share no sample; the test set is the paper's 500 samples of 3 to 6 parts (tcgen's
+# default --parts 3-6).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 BIN=${BIN:-.venv/bin}
