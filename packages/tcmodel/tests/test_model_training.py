@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from tcmodel.checkpoint import CheckpointError
+from tcmodel.checkpoint import CheckpointError, read_checkpoint
 from tcmodel.config import model_config
 from tcmodel.synthetic import make_sample, memory_dataset
 from tcmodel.train import TrainArgs, TrainError, train
@@ -109,6 +109,23 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
     ckpt = torch.load(tmp_path / "last.pt", weights_only=True)
     assert ckpt["step"] == 5
     assert sum(p for _, p in ckpt["data_state"].values()) == 5 * 2  # 5 steps of batch 2
+
+
+def test_resumed_run_is_the_unbroken_run(shard_dir, tmp_path):
+    """Stopped after 2 steps and resumed to 4, a run trains the same weights as 4 steps at once:
+    the data stream and the random draws (box jitter, the crops' turns, the detector's sampling)
+    go on where they stopped. A constant lr, so the schedule does not depend on --steps."""
+    runs = {}
+    for name, parts in (("unbroken", (4,)), ("resumed", (2, 4))):
+        base = logged_run(shard_dir, tmp_path / name)
+        for steps in parts:
+            train(TrainArgs(steps=steps, resume=True, schedule="constant", warmup=0, **base))
+        with open(tmp_path / name / "metrics.csv") as f:
+            losses = [r["loss"] for r in csv.DictReader(f)]
+        runs[name] = losses, read_checkpoint(tmp_path / name / "last.pt")["model"]
+    assert runs["resumed"][0] == runs["unbroken"][0]
+    for key, weights in runs["unbroken"][1].items():
+        assert torch.equal(runs["resumed"][1][key], weights), key
 
 
 def test_resume_drops_the_rows_logged_after_its_checkpoint(shard_dir, tmp_path):

@@ -202,6 +202,9 @@ class Run:
     best: float = -1.0  # best validation ATS so far, -1 before any
     wall_before: float = 0.0  # training seconds of the earlier parts of a resumed run
     resumed: bool = False
+    # each rank's random state at the checkpoint (box jitter, the crops' turns and the detector's
+    # sampling draw from it), put back once the data loader has drawn its own seed
+    rng_states: list[dict[str, torch.Tensor]] | None = None
 
 
 # what --resume must be given as the run was: the optimiser's state and the schedule depend on them
@@ -255,6 +258,7 @@ def build(
         run.data_state = DataState.from_dict(ckpt.get("data_state", {}))
         run.best = float(ckpt.get("best_val_ats", -1.0))
         run.wall_before = float(ckpt.get("wall_s", 0.0))
+        run.rng_states = ckpt.get("rng_states")
         run.resumed = True
     if world > 1:
         run.net = torch.nn.parallel.DistributedDataParallel(
@@ -308,6 +312,33 @@ def validate(
     return ats, improved
 
 
+def random_state() -> dict[str, torch.Tensor]:
+    """This process's torch random state (and its GPU's, on one), as a checkpoint keeps it."""
+    state = {"cpu": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state()
+    return state
+
+
+def restore_random_state(run: Run, rank: int, world: int) -> None:
+    """Put back this rank's random state of the checkpoint resumed, so that a resumed run draws
+    what the unbroken run would have (checkpoints from before have none; nor does a run resumed
+    on another number of ranks, whose draws start anew)."""
+    states = run.rng_states
+    if not states:
+        return
+    if len(states) != world:
+        if rank == 0:
+            print(
+                f"the checkpoint holds the random state of {len(states)} ranks, not {world}; "
+                "the resumed run's random draws start anew"
+            )
+        return
+    torch.set_rng_state(states[rank]["cpu"])
+    if "cuda" in states[rank] and torch.cuda.is_available():
+        torch.cuda.set_rng_state(states[rank]["cuda"])
+
+
 class Checkpointer:
     """Saves the run as `--resume` reads it; the data-stream positions of all ranks are gathered
     into one file, so every rank must call `save` together (rank 0 writes)."""
@@ -326,11 +357,12 @@ class Checkpointer:
 
     def save(self, path: Path) -> None:
         run = self.run
-        states = [run.data_state]
+        states, rngs = [run.data_state], [random_state()]
         if self.world > 1:
             gathered: list[Any] = [None] * self.world
-            torch.distributed.all_gather_object(gathered, run.data_state.to_dict())
-            states = [DataState.from_dict(g) for g in gathered]
+            torch.distributed.all_gather_object(gathered, (run.data_state.to_dict(), rngs[0]))
+            states = [DataState.from_dict(g[0]) for g in gathered]
+            rngs = [g[1] for g in gathered]
         if self.rank != 0:
             return
         merged = DataState()
@@ -344,6 +376,7 @@ class Checkpointer:
                 "optimizer": run.optimizer.state_dict(),
                 "step": run.step,
                 "data_state": merged.to_dict(),
+                "rng_states": rngs,
                 "best_val_ats": run.best,
                 "wall_s": self.wall_s(),
                 "train_args": self.train_args,
@@ -467,7 +500,8 @@ def train(
 
     meter = Meter()
     run.net.train()
-    batches = iter(loader)
+    batches = iter(loader)  # draws the loader's seed from the random state: restore after it
+    restore_random_state(run, rank, world)
     while run.step < args.steps:
         batch: Batch = next(batches).to(device)
         meter.add(train_one_step(run, args, batch), len(batch) * world)
