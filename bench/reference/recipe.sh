@@ -97,21 +97,13 @@ sim)
         --out "$REF/table2.json" --workers "${WORKERS:-2}" --pictures "$REF/built"
     ;;
 refit)
-    # each run's pairs' size and family terms taken out and fitted again on its cached outputs
-    # (REFIT_N training samples), early-stopped on the 2,000 of data/val_fit: a whole-model run
-    # underfits them (docs/model.md, "The two terms fitted again on the run's outputs")
-    P=bench/pairs
+    # each run's pairs' size and family terms fitted again on its outputs of REFIT_N training
+    # samples, early-stopped on the 2,000 of data/val_fit: a whole-model run underfits them
+    # (docs/model.md, "Fitting the pair terms again")
     for v in $VARIANTS; do
-        run="$REF/$v"
-        "$BIN/python" "$P/strip_terms.py" --ckpt "$run/last.pt" --out "$run/stripped.pt"
-        for set in train:"${REFIT_N:-5000}" val_fit:2000 test:500; do
-            OMP_NUM_THREADS=1 "$BIN/python" "$P/pair_probe.py" cache --ckpt "$run/stripped.pt" \
-                --shards "$REF/data/${set%%:*}/*.mcap" --limit "${set##*:}" \
-                --out "$run/cache_${set%%:*}.npz"
-        done
-        OMP_NUM_THREADS=1 "$BIN/python" "$P/pair_probe.py" fit --train "$run/cache_train.npz" \
-            --val "$run/cache_val_fit.npz" --test "$run/cache_test.npz" --probe size+family \
-            --epochs "${REFIT_EPOCHS:-50}" --seed 0 --ckpt "$run/stripped.pt" --save "$run/refit.pt"
+        OMP_NUM_THREADS=1 "$BIN/tcmodel" refit --ckpt "$REF/$v/last.pt" \
+            --shards "$REF/data/train" --val "$REF/data/val_fit" --out "$REF/$v/refit.pt" \
+            --samples "${REFIT_N:-5000}" --epochs "${REFIT_EPOCHS:-50}" --no-progress
     done
     ;;
 ship)

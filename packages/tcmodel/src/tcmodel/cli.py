@@ -1,4 +1,4 @@
-"""`tcmodel` command line: train, eval, predict (DESIGN.md, "Commands").
+"""`tcmodel` command line: train, refit, eval, predict, export (DESIGN.md, "Commands").
 
 Bad input (a missing checkpoint, one of another variant, an empty glob, a shard of another
 schema) exits with status 2 and one line saying what is wrong, not a traceback.
@@ -182,6 +182,52 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_refit(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "refit",
+        help="a trained model's pair size and family terms fitted again on its own outputs",
+    )
+    p.add_argument("--ckpt", required=True, type=Path, help="a trained model (RUN/last.pt)")
+    p.add_argument("--shards", required=True, nargs="+", help="training shards to record")
+    p.add_argument("--val", required=True, nargs="+", help="validation shards it stops on")
+    p.add_argument("--out", required=True, type=Path, help="the refitted model's checkpoint")
+    p.add_argument(
+        "--samples", type=positive_int, default=5000, help="training samples recorded (5000)"
+    )
+    p.add_argument(
+        "--val-samples", type=positive_int, default=2000, help="validation samples (2000)"
+    )
+    p.add_argument("--epochs", type=positive_int, default=50, help="epochs of the fit (50)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.set_defaults(func=_refit)
+
+
+def _refit(args: argparse.Namespace) -> int:
+    from .evaluate import iter_samples
+    from .refit import refit
+
+    check_writable(args.out)
+    summary = refit(
+        args.ckpt,
+        iter_samples(args.shards, args.samples),
+        iter_samples(args.val, args.val_samples),
+        args.out,
+        epochs=args.epochs,
+        seed=args.seed,
+        progress=args.progress,
+    )
+    args.out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    start = summary["start_val_ats"]
+    print(
+        f"{args.out}: validation ATS (labels' boxes) {summary['val_ats']:.3f} "
+        f"(epoch {summary['best_epoch']} of {args.epochs}; the model's own terms "
+        f"{'none' if start is None else f'{start:.3f}'}, without terms "
+        f"{summary['val_ats_without_terms']:.3f})"
+    )
+    return 0
+
+
 def _add_predict(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("predict", help="one prediction as JSON")
     p.add_argument(
@@ -238,6 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_train(sub)
+    _add_refit(sub)
     _add_eval(sub)
     _add_predict(sub)
     _add_export(sub)
@@ -249,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from .checkpoint import CheckpointError
     from .data import DataError
+    from .refit import RefitError
     from .train import TrainError
 
     args = build_parser().parse_args(argv)
@@ -259,6 +307,7 @@ def main(argv: list[str] | None = None) -> int:
         DataError,
         DatasetError,
         TrainError,
+        RefitError,
         ConfigError,
         LookupError,
         OutputError,

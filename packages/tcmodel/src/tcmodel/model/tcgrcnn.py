@@ -35,6 +35,14 @@ SHAPE_DIM = 256  # the table-frame branch's hidden vector per object
 SIZE_HIDDEN = 256  # the size term's width (docs/model.md, "The pairs' size term")
 
 
+def size_and_family_terms(cfg: ModelConfig) -> tuple[ShapePairs | None, FamilyPairs | None]:
+    """New (untrained) modules of the pairs' size and family terms, where `cfg` has them: the
+    model's own, and what `tcmodel refit` fits again."""
+    size = ShapePairs(SIZE_DIM, SIZE_HIDDEN) if cfg.pair_size else None
+    family = FamilyPairs(SHAPE_DIM, SIZE_DIM, len(cfg.families)) if cfg.pair_family else None
+    return size, family
+
+
 class TCGRCNN(nn.Module):
     """Tool depth + parts depth -> boxes, ranked pairs, attach points and rotations.
 
@@ -67,10 +75,7 @@ class TCGRCNN(nn.Module):
         self.heads = Heads(self.relation.out_features, geometry=cfg.geometry == "heads")
         self.geometry = GEOMETRY_BRANCHES[cfg.geometry](cfg) if cfg.geometry != "heads" else None
         self.pair_shape = ShapePairs(SHAPE_DIM) if cfg.pair_shape else None
-        self.pair_size = ShapePairs(SIZE_DIM, SIZE_HIDDEN) if cfg.pair_size else None
-        self.pair_family = (
-            FamilyPairs(SHAPE_DIM, SIZE_DIM, len(cfg.families)) if cfg.pair_family else None
-        )
+        self.pair_size, self.pair_family = size_and_family_terms(cfg)
         self.criterion = Criterion(**GEOMETRY_WEIGHTS) if self.geometry else Criterion()
 
     @property

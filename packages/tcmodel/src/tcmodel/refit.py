@@ -1,0 +1,289 @@
+"""The pairs' size and family terms of a trained model fitted again on its own outputs.
+
+A whole-model run trains the two terms from its first step, while the shape vectors and sizes
+they read are still changing, and stops before they have learned what its samples hold. With
+the rest of the model frozen, its outputs on the labels' boxes of a few thousand training samples
+are recorded once (the fitness head's logit of every pair, and every object's shape vector,
+sizes and family), and the two terms are fitted anew on that record, an epoch a few seconds,
+early-stopped on validation samples: on a 6,000-step TC-GRCNN(SR) they chose the right pair on
+72.2 % of 2,000 validation samples against the run's own 66.6 % (docs/model.md, "The two terms
+fitted again on the run's outputs"). `tcmodel refit` records, fits and saves the model with them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tcgen import Sample
+from torch import Tensor, nn
+
+from .checkpoint import (
+    TRAINING_RECORD,
+    CheckpointError,
+    build_model,
+    read_checkpoint,
+    save_checkpoint,
+)
+from .config import ModelConfig
+from .data import family_index
+from .model.families import family_loss
+from .model.pairs import enumerate_pairs, segment_log_softmax
+from .model.tcgrcnn import TCGRCNN, size_and_family_terms
+from .predict import Predictor
+
+CONFIDENT = 0.9  # ATS-T's threshold that the fit reports beside ATS
+
+
+class RefitError(ValueError):
+    """A refit that cannot run as asked (a model the terms do not fit, no samples)."""
+
+
+@dataclass
+class Record:
+    """A set's outputs of the frozen model on the labels' boxes, samples end to end: `counts`
+    parts per sample; per pair (enumerate_pairs' order) the logit without the two terms and
+    whether it is the target; per part and per tool the shape vector, sizes and family index."""
+
+    counts: list[int]
+    base: Tensor  # (P,)
+    right: Tensor  # (P,) bool
+    part_emb: Tensor
+    part_size: Tensor
+    part_family: Tensor
+    tool_emb: Tensor
+    tool_size: Tensor
+    tool_family: Tensor
+    owner: Tensor = field(init=False)  # (P,) each pair's sample
+    part_of: Tensor = field(init=False)  # each part's sample
+
+    def __post_init__(self) -> None:
+        self.owner = enumerate_pairs(self.counts)[1]
+        self.part_of = torch.repeat_interleave(torch.arange(len(self)), torch.tensor(self.counts))
+
+    def __len__(self) -> int:
+        return len(self.counts)
+
+    def batch(self, samples: Tensor) -> tuple[Record, Tensor, Tensor]:
+        """The record of some samples (sorted indices), and their pairs and owners."""
+        keep, parts = torch.isin(self.owner, samples), torch.isin(self.part_of, samples)
+        sub = Record(
+            [self.counts[int(i)] for i in samples],
+            self.base[keep],
+            self.right[keep],
+            self.part_emb[parts],
+            self.part_size[parts],
+            self.part_family[parts],
+            self.tool_emb[samples],
+            self.tool_size[samples],
+            self.tool_family[samples],
+        )
+        return (sub, *enumerate_pairs(sub.counts))
+
+
+class Terms(nn.Module):
+    """The two terms, as the model builds them, summed into a pair logit; `loss` keeps the last
+    forward's family classifiers' loss."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.size, self.family = size_and_family_terms(cfg)
+        assert self.size is not None and self.family is not None
+        self.loss = torch.zeros(())
+
+    def forward(self, r: Record, pairs: Tensor, owner: Tensor) -> Tensor:
+        size = self.size(r.part_size, r.tool_size, pairs, owner, r.counts)
+        family, part_logits, tool_logits = self.family(
+            r.part_emb, r.part_size, r.tool_emb, r.tool_size, pairs, owner, r.counts
+        )
+        self.loss = family_loss(part_logits, r.part_family) + family_loss(
+            tool_logits, r.tool_family
+        )
+        return r.base + size + family
+
+
+def with_both_terms(ckpt: dict[str, Any]) -> TCGRCNN:
+    """The checkpoint's model, with new size and family terms where it has none (in eval mode):
+    the terms read the table-frame geometry branch, so a model without one is refused."""
+    cfg: ModelConfig = ckpt["config"]
+    if cfg.geometry != "table":
+        raise RefitError(
+            f"the pairs' size and family terms read the table-frame geometry branch; this "
+            f"{cfg.variant} model's geometry is {cfg.geometry!r}"
+        )
+    if cfg.pair_size and cfg.pair_family:
+        return build_model(ckpt)
+    cfg = dataclasses.replace(cfg, pair_size=True, pair_family=True)
+    model = TCGRCNN(cfg)
+    missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
+    if unexpected or any(not k.startswith(("pair_size.", "pair_family.")) for k in missing):
+        raise CheckpointError(f"checkpoint weights do not fit its own config: {missing[:1]}")
+    return model.eval()
+
+
+@torch.no_grad()
+def record(model: TCGRCNN, samples: Iterable[Sample], progress: bool = False) -> Record:
+    """The frozen model's outputs on each sample's labelled boxes, its two terms left out."""
+    terms = model.pair_size, model.pair_family
+    model.pair_size = model.pair_family = None  # the logits without them; the sizes still made
+    predictor = Predictor(model, model.cfg)
+    rows: dict[str, list[Tensor]] = {k: [] for k in ("base", "right", "pe", "ps", "te", "ts")}
+    counts: list[int] = []
+    part_families: list[str] = []
+    tool_families: list[str] = []
+    try:
+        for s in _bar(samples, progress, "record"):
+            boxes = (s.tool.box, [p.box for p in s.parts])
+            out, _ = predictor.outputs(s.tool_depth, s.parts_depth, s.camera, boxes)
+            parts, tool = out.objects.part_poses, out.objects.tool_poses
+            position = {p.index: j for j, p in enumerate(s.parts)}
+            target = {position[i] for i in s.target.parts}
+            rows["base"].append(out.logits)
+            rows["right"].append(torch.tensor([set(p) == target for p in out.pairs.tolist()]))
+            rows["pe"].append(parts.embedding)
+            rows["ps"].append(parts.sizes)
+            rows["te"].append(tool.embedding)
+            rows["ts"].append(tool.sizes)
+            counts.append(len(s.parts))
+            part_families += [p.family for p in s.parts]
+            tool_families.append(s.tool.family)
+    finally:
+        model.pair_size, model.pair_family = terms
+    if not counts:
+        raise RefitError("no samples to record")
+    cat = {k: torch.cat(v) for k, v in rows.items()}
+    families = model.cfg.families
+    return Record(
+        counts,
+        cat["base"],
+        cat["right"],
+        cat["pe"],
+        cat["ps"],
+        family_index(part_families, families),
+        cat["te"],
+        cat["ts"],
+        family_index(tool_families, families),
+    )
+
+
+@torch.no_grad()
+def ats(terms: nn.Module | None, r: Record, above: float = 0.0) -> float:
+    """Share of the record's samples whose top pair is the target (with a softmax above
+    `above`: ATS-T) under `terms`, or under the model's logits alone (None)."""
+    pairs, owner = enumerate_pairs(r.counts)
+    if terms is not None:
+        terms.eval()
+    logits = r.base if terms is None else terms(r, pairs, owner)
+    best = torch.full((len(r),), -math.inf).scatter_reduce(0, owner, logits, reduce="amax")
+    top = (logits == best[owner]) & (segment_log_softmax(logits, owner).exp() > above)
+    return float((top & r.right).sum()) / len(r)
+
+
+def fit(
+    cfg: ModelConfig,
+    train: Record,
+    val: Record,
+    epochs: int = 50,
+    batch: int = 32,
+    lr: float = 1e-3,
+    seed: int = 0,
+    start: Terms | None = None,
+    progress: bool = False,
+) -> tuple[Terms, dict[str, Any]]:
+    """New terms fitted on `train` (the pair's softmax loss and the family classifiers' loss),
+    the epoch of the best validation ATS kept; `start` (the model's own terms) is kept instead
+    where no epoch beats it on `val`. Returns the terms and the fit's history."""
+    torch.manual_seed(seed)
+    terms = Terms(cfg)
+    best, best_state = -1.0, None
+    if start is not None:
+        best, best_state = ats(start, val), _copy(start.state_dict())
+    history: dict[str, Any] = {
+        "start_val_ats": best if start is not None else None,
+        "val_ats_by_epoch": [],
+        "best_epoch": 0,
+    }
+    opt = torch.optim.AdamW(terms.parameters(), lr=lr, weight_decay=1e-4)
+    for epoch in _bar(range(epochs), progress, "fit"):
+        terms.train()
+        order = torch.randperm(len(train))
+        for k in range(0, len(order), batch):
+            r, pairs, owner = train.batch(order[k : k + batch].sort().values)
+            logits = terms(r, pairs, owner)
+            loss = -segment_log_softmax(logits, owner)[r.right].sum() / len(r) + terms.loss
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        v = ats(terms, val)
+        history["val_ats_by_epoch"].append(v)
+        if v > best:
+            best, best_state, history["best_epoch"] = v, _copy(terms.state_dict()), epoch + 1
+    if best_state is None:
+        raise RefitError("no epochs to fit and no terms of the model's to keep")
+    terms.load_state_dict(best_state)
+    history["val_ats"] = ats(terms, val)
+    history[f"val_ats_t{CONFIDENT}"] = ats(terms, val, CONFIDENT)
+    return terms, history
+
+
+def _copy(state: dict[str, Tensor]) -> dict[str, Tensor]:
+    return {k: v.clone() for k, v in state.items()}
+
+
+def refit(
+    ckpt: str | Path,
+    train_samples: Iterable[Sample],
+    val_samples: Iterable[Sample],
+    out: str | Path,
+    epochs: int = 50,
+    seed: int = 0,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Record the model of `ckpt` on both sets, fit its two terms, save the model with them to
+    `out` (with the checkpoint's training record, and how the terms were fitted); the summary."""
+    saved = read_checkpoint(ckpt)
+    model = with_both_terms(saved)
+    train, val = record(model, train_samples, progress), record(model, val_samples, progress)
+    cfg = model.cfg
+    own = None
+    if saved["config"].pair_size and saved["config"].pair_family:  # the run's own, to beat
+        own = Terms(cfg)
+        own.size, own.family = model.pair_size, model.pair_family
+    terms, history = fit(cfg, train, val, epochs=epochs, seed=seed, start=own, progress=progress)
+    model.pair_size.load_state_dict(terms.size.state_dict())
+    model.pair_family.load_state_dict(terms.family.state_dict())
+    summary = {
+        "ckpt": str(ckpt),
+        "train_samples": len(train),
+        "val_samples": len(val),
+        "epochs": epochs,
+        "seed": seed,
+        "val_ats_without_terms": ats(None, val),
+        **history,
+    }
+    how = (
+        f"tcmodel refit: the pairs' size and family terms fitted on the recorded outputs of "
+        f"{len(train)} training samples, {epochs} epochs, seed {seed}, the best of "
+        f"{len(val)} validation samples kept (epoch {history['best_epoch']}, ATS "
+        f"{history['val_ats']:.3f})"
+    )
+    record_keys = {k: saved[k] for k in TRAINING_RECORD if k in saved}
+    record_keys["grafted"] = {**record_keys.get("grafted", {}), "pair_terms": how}
+    save_checkpoint(
+        out, {"model_config": cfg.to_dict(), **record_keys, "model": model.state_dict()}
+    )
+    return summary
+
+
+def _bar(items: Iterable[Any], progress: bool, what: str) -> Iterator[Any]:
+    if not progress:
+        yield from items
+        return
+    from tqdm import tqdm
+
+    yield from tqdm(items, desc=what, unit="sample" if what == "record" else "epoch")

@@ -1,0 +1,101 @@
+"""`tcmodel refit`: a model's pair size and family terms fitted again on its recorded outputs."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from tcmodel.checkpoint import read_checkpoint, save_checkpoint
+from tcmodel.cli import main
+from tcmodel.config import model_config
+from tcmodel.evaluate import evaluate, iter_samples
+from tcmodel.model import TCGRCNN
+from tcmodel.predict import load
+from tcmodel.refit import RefitError, ats, fit, record, refit, with_both_terms
+from tcmodel.train import TrainArgs, train
+
+
+def test_refit_saves_the_model_it_scored(trained_ckpt, shard_dir, val_dir, tmp_path):
+    """The saved model, run the whole way on the validation samples' labelled boxes, scores what
+    the fit measured on its record of them, and never below the model's own terms: the record
+    is the model's outputs, and the fit keeps the run's terms where no epoch beats them."""
+    summary = refit(
+        trained_ckpt,
+        iter_samples(shard_dir),
+        list(iter_samples(val_dir)),
+        tmp_path / "refit.pt",
+        epochs=3,
+    )
+    assert summary["train_samples"] == 24 and summary["val_samples"] == 6
+    assert len(summary["val_ats_by_epoch"]) == 3
+    assert summary["val_ats"] >= summary["start_val_ats"]
+    refitted = evaluate(load(tmp_path / "refit.pt"), iter_samples(val_dir), gt_boxes=True)
+    assert refitted["ats"] == pytest.approx(summary["val_ats"])
+    own = evaluate(load(trained_ckpt), iter_samples(val_dir), gt_boxes=True)
+    assert own["ats"] == pytest.approx(summary["start_val_ats"])
+    saved = read_checkpoint(tmp_path / "refit.pt")
+    assert "tcmodel refit" in saved["grafted"]["pair_terms"]
+    assert saved["step"] == read_checkpoint(trained_ckpt)["step"]  # the run's record kept
+
+
+def test_the_fit_learns_its_record(trained_ckpt, generated_samples):
+    """Fitted and scored on the same record of 16 of tcgen's scenes, whose parts' sizes tell
+    the target pair, the terms choose it better than the model's fitness head alone: the fit
+    trains what it scores."""
+    model = with_both_terms(read_checkpoint(trained_ckpt))
+    r = record(model, generated_samples)
+    assert len(r) == 16 and int(r.right.sum()) == 16  # one target pair a sample
+    _, history = fit(model.cfg, r, r, epochs=40, batch=8, lr=3e-3)
+    assert history["best_epoch"] > 0
+    assert history["val_ats"] >= 0.9 > ats(None, r)
+
+
+def test_a_model_without_the_terms_gets_them(shard_dir, val_dir, tmp_path):
+    """A run trained without the two terms is refitted with new ones (its other weights kept);
+    there are no terms of its own to keep."""
+    base = dict(shards=str(shard_dir), preset="tiny", steps=2, batch_size=2, progress=False)
+    train(
+        TrainArgs(
+            out=tmp_path / "run",
+            model_overrides={"pair_size": False, "pair_family": False},
+            **base,
+        )
+    )
+    summary = refit(
+        tmp_path / "run" / "last.pt",
+        iter_samples(shard_dir, 8),
+        iter_samples(val_dir),
+        tmp_path / "refit.pt",
+        epochs=1,
+    )
+    assert summary["start_val_ats"] is None and summary["best_epoch"] == 1
+    cfg = read_checkpoint(tmp_path / "refit.pt")["config"]
+    assert cfg.pair_size and cfg.pair_family
+    before = read_checkpoint(tmp_path / "run" / "last.pt")["model"]
+    after = read_checkpoint(tmp_path / "refit.pt")["model"]
+    assert all(torch.equal(after[k], v) for k, v in before.items())
+
+
+def test_a_model_without_the_table_frame_branch_is_refused(tmp_path):
+    cfg = model_config("tc-grcnn-sr", "tiny", geometry="heads", pair_shape=False,
+                       pair_size=False, pair_family=False)  # fmt: skip
+    save_checkpoint(
+        tmp_path / "heads.pt", {"model_config": cfg.to_dict(), "model": TCGRCNN(cfg).state_dict()}
+    )
+    with pytest.raises(RefitError, match="geometry is 'heads'"):
+        with_both_terms(read_checkpoint(tmp_path / "heads.pt"))
+
+
+def test_cli_refit(trained_ckpt, shard_dir, val_dir, tmp_path, capsys):
+    out = tmp_path / "refit.pt"
+    args = ["refit", "--ckpt", str(trained_ckpt), "--shards", str(shard_dir), "--val",
+            str(val_dir), "--out", str(out), "--samples", "8", "--epochs", "2",
+            "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["train_samples"] == 8 and len(summary["val_ats_by_epoch"]) == 2
+    assert "validation ATS (labels' boxes)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):  # argparse names the value
+        main([*args, "--epochs", "0"])
+    assert "--epochs: 0 is not at least 1" in capsys.readouterr().err
