@@ -4,7 +4,8 @@ boxes, which tells a detector still learning from a pair still learning), with a
 config field overridden, for docs/model.md's tables.
 
     .venv/bin/python bench/detection/overfit.py --shard 16.mcap --out RUN --steps 350 \
-        [--lr 1e-3] [--seed 0] [--detector-warmup 0] [--set rpn_post_nms=[120,60] box_sampling=2]
+        [--lr 1e-3] [--seed 0] [--detector-warmup 0] [--detector-lr 1] [--detector-weight 1] \
+        [--set rpn_post_nms=[120,60] box_sampling=2]
 
 The shard: `tcgen.generate.generate_sample(GeneratorConfig(resolution=(160, 120)), 21, i)` for
 i < 16 written with `tcgen.shards.write_shard`, the test's samples.
@@ -44,6 +45,8 @@ def main() -> None:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--detector-warmup", type=int, default=0)
+    p.add_argument("--detector-lr", type=float, default=1.0)
+    p.add_argument("--detector-weight", type=float, default=1.0)
     p.add_argument("--val-every", type=int, default=50)
     p.add_argument("--set", nargs="*", default=[], help="model config KEY=JSON")
     a = p.parse_args()
@@ -67,6 +70,8 @@ def main() -> None:
         log_every=25,
         seed=a.seed,
         detector_warmup=a.detector_warmup,
+        detector_lr=a.detector_lr,
+        detector_weight=a.detector_weight,
         model_overrides=extra,
     )
     t0 = time.perf_counter()
@@ -82,6 +87,8 @@ def main() -> None:
                 "steps": a.steps,
                 "lr": a.lr,
                 "seed": a.seed,
+                "detector_lr": a.detector_lr,
+                "detector_weight": a.detector_weight,
                 "ats": report["ats"],
                 "best_val_ats": summary["best_val_ats"],
                 "box_ap50": report["box_ap50"],

@@ -182,3 +182,29 @@ def test_detector_warmup_trains_the_detector_alone(shard_dir, tmp_path):
     assert pair > 0 and detector > 0
     with pytest.raises(TrainError, match="--detector-warmup -1"):
         train(TrainArgs(shards=str(shard_dir), out=tmp_path, detector_warmup=-1))
+
+
+def test_detector_lr_and_weight(shard_dir, tmp_path):
+    """The detector's heads step at --detector-lr times the lr of everything else (the trunk
+    included), and its losses count --detector-weight times in the sum a step minimises."""
+    from tcmodel.model.losses import PAIR_LOSSES
+    from tcmodel.train import build, make_loader, train_one_step
+
+    args = TrainArgs(
+        shards=str(shard_dir), out=tmp_path, preset="tiny", batch_size=2, warmup=0,
+        schedule="constant", detector_lr=3.0, detector_weight=2.0,
+    )  # fmt: skip
+    run = build(args, None, torch.device("cpu"), 1, 0)
+    losses = train_one_step(
+        run, args, next(iter(make_loader(args, run, None, torch.device("cpu"))))
+    )
+    rest, detector = run.optimizer.param_groups
+    assert rest["lr"] == pytest.approx(args.lr) and detector["lr"] == pytest.approx(3 * args.lr)
+    faster = {id(p) for p in detector["params"]}
+    assert all(id(p) in faster for p in run.model.tool_box_head.parameters())
+    assert not any(id(p) in faster for p in run.model.trunk.parameters())
+    pair = sum(v for k, v in losses.items() if k in PAIR_LOSSES)
+    detected = sum(v for k, v in losses.items() if k not in (*PAIR_LOSSES, "loss"))
+    assert detected > 0 and losses["loss"] == pytest.approx(pair + 2 * detected, rel=1e-5)
+    with pytest.raises(TrainError, match="--detector-lr 0"):
+        train(TrainArgs(shards=str(shard_dir), out=tmp_path, detector_lr=0.0))

@@ -85,6 +85,20 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="the first N steps train the detector alone (the pair branch's losses count 0)",
     )
+    p.add_argument(
+        "--detector-lr",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="the RPN's and box stage's heads at X times --lr (docs/model.md, the overfit test)",
+    )
+    p.add_argument(
+        "--detector-weight",
+        type=float,
+        default=1.0,
+        metavar="W",
+        help="the detector's losses at W against the pair branch's in the shared trunk",
+    )
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--augment", action="store_true", help="extra depth noise and zoom")
@@ -120,6 +134,8 @@ def _train(args: argparse.Namespace) -> int:
             schedule=args.schedule,
             warmup=args.warmup,
             detector_warmup=args.detector_warmup,
+            detector_lr=args.detector_lr,
+            detector_weight=args.detector_weight,
             workers=args.workers,
             seed=args.seed,
             augment=args.augment,

@@ -16,7 +16,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,10 @@ class TrainArgs:
     schedule: str = "cosine"  # "cosine" (to zero at --steps) or "constant" (the paper's)
     warmup: int = 200  # steps of linear warm-up (at most a tenth of the run's steps)
     detector_warmup: int = 0  # first steps that train the detector alone (the pair losses at 0)
+    # the RPN's and box stage's own heads at this multiple of --lr, and the detector's losses at
+    # this weight against the pair branch's (which dominate the shared trunk's gradient)
+    detector_lr: float = 1.0
+    detector_weight: float = 1.0
     weight_decay: float = 1e-4
     clip: float = 10.0
     workers: int = 0
@@ -99,7 +103,18 @@ def pick_device(name: str, local_rank: int) -> torch.device:
     return torch.device(name)
 
 
-def make_optimizer(args: TrainArgs, params: Iterable[torch.nn.Parameter]) -> torch.optim.Optimizer:
+def param_groups(model: TCGRCNN, detector_lr: float) -> list[dict[str, Any]]:
+    """The optimiser's groups: everything at --lr first, then (with `detector_lr` != 1) the
+    detector's heads at that multiple of it (`lr_scale`, which `train_one_step` applies)."""
+    if detector_lr == 1.0:
+        return [{"params": list(model.parameters())}]
+    heads = {id(p) for pair in model.detection_heads for m in pair for p in m.parameters()}
+    rest = [p for p in model.parameters() if id(p) not in heads]
+    detector = [p for p in model.parameters() if id(p) in heads]
+    return [{"params": rest}, {"params": detector, "lr_scale": detector_lr}]
+
+
+def make_optimizer(args: TrainArgs, params: Iterable[Any]) -> torch.optim.Optimizer:
     if args.optimizer == "sgd":
         return torch.optim.SGD(
             params, lr=args.lr, momentum=args.momentum, weight_decay=args.weight_decay
@@ -208,7 +223,16 @@ class Run:
 
 
 # what --resume must be given as the run was: the optimiser's state and the schedule depend on them
-RESUME_SAME = ("optimizer", "lr", "momentum", "schedule", "warmup", "weight_decay", "batch_size")
+RESUME_SAME = (
+    "optimizer",
+    "lr",
+    "momentum",
+    "schedule",
+    "warmup",
+    "weight_decay",
+    "batch_size",
+    "detector_lr",
+)
 
 
 def read_resume(args: TrainArgs, last: Path, rank: int) -> dict[str, Any] | None:
@@ -227,9 +251,12 @@ def read_resume(args: TrainArgs, last: Path, rank: int) -> dict[str, Any] | None
             f"cannot resume it as {args.variant} / {args.preset}"
         )
     before = ckpt.get("train_args") or {}
-    changed = [k for k in RESUME_SAME if k in before and before[k] != getattr(args, k)]
+    # a run from before an argument existed was trained with its default
+    defaults = {f.name: f.default for f in fields(TrainArgs)}
+    was_run = {k: before.get(k, defaults[k]) for k in RESUME_SAME}
+    changed = [k for k in RESUME_SAME if before and was_run[k] != getattr(args, k)]
     if changed:
-        was = ", ".join(f"{k} {before[k]} (now {getattr(args, k)})" for k in changed)
+        was = ", ".join(f"{k} {was_run[k]} (now {getattr(args, k)})" for k in changed)
         raise CheckpointError(
             f"{last} was trained with {was}; resume it with the same (the optimiser's state "
             "and the schedule belong to them), or start a new run elsewhere"
@@ -249,7 +276,7 @@ def build(
     )
     torch.manual_seed(args.seed)  # the same initial weights on every rank
     model = TCGRCNN(cfg).to(device)
-    optimizer = make_optimizer(args, model.parameters())
+    optimizer = make_optimizer(args, param_groups(model, args.detector_lr))
     run = Run(cfg, model, model, optimizer)
     if ckpt is not None:
         model.load_state_dict(ckpt["model"])
@@ -275,12 +302,15 @@ def train_one_step(run: Run, args: TrainArgs, batch: Batch) -> dict[str, float]:
     # parameter to get a gradient), so it learns nothing until the detector has begun to
     pair_weight = 0.0 if run.step < args.detector_warmup else 1.0
     loss = torch.stack(
-        [v * pair_weight if k in PAIR_LOSSES else v for k, v in result.losses.items()]
+        [
+            v * (pair_weight if k in PAIR_LOSSES else args.detector_weight)
+            for k, v in result.losses.items()
+        ]
     ).sum()
     if not math.isfinite(float(loss.detach())):
         raise TrainError(f"loss is {float(loss)} at step {run.step + 1}; lower --lr")
     for group in run.optimizer.param_groups:
-        group["lr"] = args.lr * lr_factor(args, run.step)
+        group["lr"] = args.lr * lr_factor(args, run.step) * group.get("lr_scale", 1.0)
     run.optimizer.zero_grad(set_to_none=True)
     loss.backward()
     if args.clip > 0:
@@ -472,6 +502,10 @@ def train(
     """
     if args.detector_warmup < 0:
         raise TrainError(f"--detector-warmup {args.detector_warmup}: a number of steps, >= 0")
+    for name in ("detector_lr", "detector_weight"):
+        if not getattr(args, name) > 0:
+            flag = "--" + name.replace("_", "-")
+            raise TrainError(f"{flag} {getattr(args, name)}: a multiple, > 0")
     joined = torch.distributed.is_available() and torch.distributed.is_initialized()
     rank, world, local_rank = setup_distributed()
     device = pick_device(args.device, local_rank)
