@@ -234,12 +234,12 @@ def _refit(args: argparse.Namespace) -> int:
         progress=args.progress,
     )
     args.out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
-    start = summary["start_val_ats"]
+    start, best = summary["start_val_ats"], summary["best_epoch"]
+    kept = "the model's own terms kept" if best == 0 else f"epoch {best} of {args.epochs}"
+    own = "none" if start is None else f"{start:.3f}"
     print(
-        f"{args.out}: validation ATS (labels' boxes) {summary['val_ats']:.3f} "
-        f"(epoch {summary['best_epoch']} of {args.epochs}; the model's own terms "
-        f"{'none' if start is None else f'{start:.3f}'}, without terms "
-        f"{summary['val_ats_without_terms']:.3f})"
+        f"{args.out}: validation ATS (labels' boxes) {summary['val_ats']:.3f}, {kept} (the "
+        f"model's own terms {own}, none {summary['val_ats_without_terms']:.3f})"
     )
     return 0
 
