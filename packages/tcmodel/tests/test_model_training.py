@@ -15,11 +15,19 @@ from tcmodel.train import TrainArgs, TrainError, train
 
 
 def overfit(
-    samples, out: Path, steps: int, val_every: int, lr: float = 1e-3, **overrides
+    samples,
+    out: Path,
+    steps: int,
+    val_every: int,
+    lr: float = 1e-3,
+    detector_lr: float = 1.0,
+    detector_weight: float = 1.0,
+    **overrides,
 ) -> tuple[dict, float]:
     """The tiny tc-grcnn-sr (its config's fields overridden by `overrides`) trained on
-    `samples` alone (AdamW at `lr`, cosine, batch 4): the run's summary, whose best validation
-    ATS is on those same samples, and its seconds."""
+    `samples` alone (AdamW at `lr`, the detector's heads at `detector_lr` times it and its
+    losses weighted `detector_weight`, cosine, batch 4): the run's summary, whose best
+    validation ATS is on those same samples, and its seconds."""
     cfg = model_config("tc-grcnn-sr", "tiny")
     ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale)
     args = TrainArgs(
@@ -35,6 +43,8 @@ def overfit(
         val_every=val_every,
         progress=False,
         log_every=50,
+        detector_lr=detector_lr,
+        detector_weight=detector_weight,
         model_overrides=overrides,
     )
     t0 = time.perf_counter()
@@ -71,12 +81,21 @@ def test_tiny_overfits_16_samples(tmp_path):
 @pytest.mark.slow
 def test_tiny_overfits_16_generated_samples(generated_samples, tmp_path):
     """The same on 16 of tcgen's scenes (real part shapes, kinect noise), scored once, at the
-    end. The issue asks for ATS >= 0.9 within 90 s of one core: 350 steps took 85-88 s before
-    the pairs' shape term and the table-frame branch's later looks, and take 142-155 s on one
-    quiet core today; shorter runs miss boxes (200 steps reach 0.94 in one seed of three,
-    docs/model.md); the time is printed, not asserted, as it depends on the load. lr 2e-3 rather
-    than 1e-3: 1.0 in seeds 0 and 1 against 0.94 (one sample above the goal) in both."""
-    summary, elapsed = overfit(generated_samples, tmp_path, steps=350, val_every=350, lr=2e-3)
+    end. The issue asks for ATS >= 0.9 within 90 s of one core. What is slow to learn is the
+    detector (the pair fits in 160 steps), so its heads train at 5 times the lr and its losses
+    count 3 times in the trunk: 180 steps fit seeds 0, 1 and 2 (1.0, 0.94, 0.94) in 85-106 s
+    beside a training run on the other core, where 350 steps without took 142-190 s and 200
+    fitted one seed of three (docs/model.md, "The detector's heads at a higher lr"); the time
+    is printed, not asserted, as it depends on the load."""
+    summary, elapsed = overfit(
+        generated_samples,
+        tmp_path,
+        steps=180,
+        val_every=180,
+        lr=2e-3,
+        detector_lr=5.0,
+        detector_weight=3.0,
+    )
     print(
         f"overfit (generated): best training ATS {summary['best_val_ats']:.3f} in {elapsed:.0f} s"
     )
