@@ -53,3 +53,6 @@ def test_torchrun_two_ranks_stay_in_step(shard_dir, tmp_path):
     ckpt = torch.load(out / "last.pt", weights_only=True)
     # both ranks' stream positions are kept: 2 ranks x 4 steps x batch 2
     assert sum(p for _, p in ckpt["data_state"].values()) == 16
+    # and each rank's random state, which --resume puts back on that rank
+    assert len(ckpt["rng_states"]) == 2
+    assert all(s["cpu"].dtype == torch.uint8 for s in ckpt["rng_states"])
