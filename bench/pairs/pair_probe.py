@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from scipy import stats
-from tcmodel.checkpoint import read_checkpoint
+from tcmodel.checkpoint import read_checkpoint, save_with_record
 from tcmodel.config import FAMILY_NAMES
 from tcmodel.data import family_index
 from tcmodel.model.families import FamilyPairs, family_loss, same_family
@@ -54,7 +54,7 @@ from tcmodel.model.tcgrcnn import SHAPE_DIM, SIZE_HIDDEN
 from tcmodel.predict import load
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
-from realign import save_with_record, with_terms
+from realign import with_terms
 from relative_look import recorded_maps, to_crop
 from two_stage import cache_and_fit, on_labels_boxes
 

@@ -9,38 +9,28 @@ vectors the shape term reads have moved, and the pair choice with them.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import torch
-from tcmodel.checkpoint import TRAINING_RECORD, build_model, read_checkpoint, save_checkpoint
+from tcmodel.checkpoint import CheckpointError, read_checkpoint, save_with_record
 from tcmodel.data import ShardDataset, collate
 from tcmodel.model import TCGRCNN
+from tcmodel.refit import with_terms as package_with_terms
 
 
 def with_terms(path: str, **terms: bool) -> tuple[dict, TCGRCNN]:
     """A whole model's checkpoint and its model, with a new (untrained) module for each pair
-    term set true in `terms` (`pair_size=True`, `pair_family=True`) that the checkpoint lacks."""
+    term set true in `terms` (`pair_size=True`, `pair_family=True`) that the checkpoint lacks
+    (`tcmodel.refit.with_terms`); the checkpoint's config is the model's."""
     saved = read_checkpoint(path)
-    new = {k: True for k, on in terms.items() if on and not getattr(saved["config"], k)}
-    if not new:
-        return saved, build_model(saved)
-    saved["config"] = dataclasses.replace(saved["config"], **new)
-    model = TCGRCNN(saved["config"])
-    missing, unexpected = model.load_state_dict(saved["model"], strict=False)
-    if unexpected or any(not k.startswith(tuple(f"{n}." for n in new)) for k in missing):
-        raise SystemExit(f"{path}: missing {missing}, unexpected {unexpected}")
-    saved["model_config"] = saved["config"].to_dict()
+    try:
+        model = package_with_terms(saved, **terms)
+    except CheckpointError as e:
+        raise SystemExit(f"{path}: {e}") from None
+    if model.cfg is not saved["config"]:  # terms were added
+        saved["config"] = model.cfg
+        saved["model_config"] = model.cfg.to_dict()
     return saved, model
-
-
-def save_with_record(out: str, saved: dict, model: TCGRCNN, key: str, how: str) -> None:
-    """`model` saved to `out` with `saved`'s config and training record, and under `grafted`'s
-    `key` how its pair was retrained (`tcmodel export` keeps it in model.json beside how the
-    branch was grafted and the earlier retrainings)."""
-    record = {k: saved[k] for k in ("model_config", *TRAINING_RECORD) if k in saved}
-    record["grafted"] = {**record.get("grafted", {}), key: how}
-    save_checkpoint(out, {**record, "model": model.state_dict()})
 
 
 def main() -> None:

@@ -10,8 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from realign import save_with_record
-from tcmodel.checkpoint import read_checkpoint
+from tcmodel.checkpoint import read_checkpoint, save_with_record
 from tcmodel.model import TCGRCNN
 
 TERMS = ("pair_size", "pair_family")

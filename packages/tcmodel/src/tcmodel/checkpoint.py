@@ -104,6 +104,17 @@ def read_checkpoint(path: str | Path, variant: str | None = None) -> dict[str, A
 TRAINING_RECORD = ("step", "best_val_ats", "wall_s", "train_args", "grafted")
 
 
+def save_with_record(
+    out: str | Path, saved: dict[str, Any], model: Any, key: str, how: str
+) -> Path:
+    """`model`'s weights saved to `out` with `saved`'s config and training record, and under
+    `grafted`'s `key` how they were changed (`tcmodel refit`, the bench scripts' grafts and
+    retrainings; `export_checkpoint` keeps it beside the earlier ones)."""
+    record = {k: saved[k] for k in ("model_config", *TRAINING_RECORD) if k in saved}
+    record["grafted"] = {**record.get("grafted", {}), key: how}
+    return save_checkpoint(out, {**record, "model": model.state_dict()})
+
+
 def export_checkpoint(src: str | Path, dst: str | Path, half: bool = True) -> Path:
     """A checkpoint for shipping: the weights (float16 when `half`) and the model config, without
     the optimiser and data-stream state that only resuming needs; loads like any checkpoint.

@@ -23,13 +23,7 @@ import torch
 from tcgen import Sample
 from torch import Tensor, nn
 
-from .checkpoint import (
-    TRAINING_RECORD,
-    CheckpointError,
-    build_model,
-    read_checkpoint,
-    save_checkpoint,
-)
+from .checkpoint import CheckpointError, build_model, read_checkpoint, save_with_record
 from .config import ModelConfig
 from .data import family_index
 from .model.families import family_loss
@@ -59,20 +53,21 @@ class Record:
     tool_emb: Tensor
     tool_size: Tensor
     tool_family: Tensor
+    pairs: Tensor = field(init=False)  # (P, 2) each pair's parts within its sample
     owner: Tensor = field(init=False)  # (P,) each pair's sample
     part_of: Tensor = field(init=False)  # each part's sample
 
     def __post_init__(self) -> None:
-        self.owner = enumerate_pairs(self.counts)[1]
+        self.pairs, self.owner = enumerate_pairs(self.counts)
         self.part_of = torch.repeat_interleave(torch.arange(len(self)), torch.tensor(self.counts))
 
     def __len__(self) -> int:
         return len(self.counts)
 
-    def batch(self, samples: Tensor) -> tuple[Record, Tensor, Tensor]:
-        """The record of some samples (sorted indices), and their pairs and owners."""
+    def batch(self, samples: Tensor) -> Record:
+        """The record of some samples (sorted indices)."""
         keep, parts = torch.isin(self.owner, samples), torch.isin(self.part_of, samples)
-        sub = Record(
+        return Record(
             [self.counts[int(i)] for i in samples],
             self.base[keep],
             self.right[keep],
@@ -83,23 +78,28 @@ class Record:
             self.tool_size[samples],
             self.tool_family[samples],
         )
-        return (sub, *enumerate_pairs(sub.counts))
 
 
 class Terms(nn.Module):
-    """The two terms, as the model builds them, summed into a pair logit; `loss` keeps the last
+    """The two terms summed into a pair logit beside the record's; `loss` keeps the last
     forward's family classifiers' loss."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, size: nn.Module, family: nn.Module) -> None:
         super().__init__()
-        self.size, self.family = size_and_family_terms(cfg)
-        assert self.size is not None and self.family is not None
+        self.size, self.family = size, family
         self.loss = torch.zeros(())
 
-    def forward(self, r: Record, pairs: Tensor, owner: Tensor) -> Tensor:
-        size = self.size(r.part_size, r.tool_size, pairs, owner, r.counts)
+    @classmethod
+    def new(cls, cfg: ModelConfig) -> Terms:
+        """Untrained terms, as the model of `cfg` (which has both) builds them."""
+        size, family = size_and_family_terms(cfg)
+        assert size is not None and family is not None, "a config without both terms"
+        return cls(size, family)
+
+    def forward(self, r: Record) -> Tensor:
+        size = self.size(r.part_size, r.tool_size, r.pairs, r.owner, r.counts)
         family, part_logits, tool_logits = self.family(
-            r.part_emb, r.part_size, r.tool_emb, r.tool_size, pairs, owner, r.counts
+            r.part_emb, r.part_size, r.tool_emb, r.tool_size, r.pairs, r.owner, r.counts
         )
         self.loss = family_loss(part_logits, r.part_family) + family_loss(
             tool_logits, r.tool_family
@@ -107,23 +107,34 @@ class Terms(nn.Module):
         return r.base + size + family
 
 
+def with_terms(ckpt: dict[str, Any], **terms: bool) -> TCGRCNN:
+    """The model of a checkpoint read by `read_checkpoint`, in eval mode, with a new (untrained)
+    module for each pair term set true in `terms` (`pair_size=True`, `pair_family=True`) that it
+    lacks; every other weight is the checkpoint's."""
+    cfg: ModelConfig = ckpt["config"]
+    new = {k: True for k, on in terms.items() if on and not getattr(cfg, k)}
+    if not new:
+        return build_model(ckpt)
+    model = TCGRCNN(dataclasses.replace(cfg, **new))
+    missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
+    if unexpected or any(not k.startswith(tuple(f"{n}." for n in new)) for k in missing):
+        raise CheckpointError(
+            f"checkpoint weights do not fit its own config with {', '.join(new)}: missing "
+            f"{missing[:1]}, unexpected {unexpected[:1]}"
+        )
+    return model.eval()
+
+
 def with_both_terms(ckpt: dict[str, Any]) -> TCGRCNN:
-    """The checkpoint's model, with new size and family terms where it has none (in eval mode):
-    the terms read the table-frame geometry branch, so a model without one is refused."""
+    """The checkpoint's model with both terms (new ones where it has none): they read the
+    table-frame geometry branch, so a model without one is refused."""
     cfg: ModelConfig = ckpt["config"]
     if cfg.geometry != "table":
         raise RefitError(
             f"the pairs' size and family terms read the table-frame geometry branch; this "
             f"{cfg.variant} model's geometry is {cfg.geometry!r}"
         )
-    if cfg.pair_size and cfg.pair_family:
-        return build_model(ckpt)
-    cfg = dataclasses.replace(cfg, pair_size=True, pair_family=True)
-    model = TCGRCNN(cfg)
-    missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
-    if unexpected or any(not k.startswith(("pair_size.", "pair_family.")) for k in missing):
-        raise CheckpointError(f"checkpoint weights do not fit its own config: {missing[:1]}")
-    return model.eval()
+    return with_terms(ckpt, pair_size=True, pair_family=True)
 
 
 @torch.no_grad()
@@ -175,12 +186,11 @@ def record(model: TCGRCNN, samples: Iterable[Sample], progress: bool = False) ->
 def ats(terms: nn.Module | None, r: Record, above: float = 0.0) -> float:
     """Share of the record's samples whose top pair is the target (with a softmax above
     `above`: ATS-T) under `terms`, or under the model's logits alone (None)."""
-    pairs, owner = enumerate_pairs(r.counts)
     if terms is not None:
         terms.eval()
-    logits = r.base if terms is None else terms(r, pairs, owner)
-    best = torch.full((len(r),), -math.inf).scatter_reduce(0, owner, logits, reduce="amax")
-    top = (logits == best[owner]) & (segment_log_softmax(logits, owner).exp() > above)
+    logits = r.base if terms is None else terms(r)
+    best = torch.full((len(r),), -math.inf).scatter_reduce(0, r.owner, logits, reduce="amax")
+    top = (logits == best[r.owner]) & (segment_log_softmax(logits, r.owner).exp() > above)
     return float((top & r.right).sum()) / len(r)
 
 
@@ -199,7 +209,7 @@ def fit(
     the epoch of the best validation ATS kept; `start` (the model's own terms) is kept instead
     where no epoch beats it on `val`. Returns the terms and the fit's history."""
     torch.manual_seed(seed)
-    terms = Terms(cfg)
+    terms = Terms.new(cfg)
     best, best_state = -1.0, None
     if start is not None:
         best, best_state = ats(start, val), _copy(start.state_dict())
@@ -213,9 +223,9 @@ def fit(
         terms.train()
         order = torch.randperm(len(train))
         for k in range(0, len(order), batch):
-            r, pairs, owner = train.batch(order[k : k + batch].sort().values)
-            logits = terms(r, pairs, owner)
-            loss = -segment_log_softmax(logits, owner)[r.right].sum() / len(r) + terms.loss
+            r = train.batch(order[k : k + batch].sort().values)
+            logits = terms(r)
+            loss = -segment_log_softmax(logits, r.owner)[r.right].sum() / len(r) + terms.loss
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -252,8 +262,7 @@ def refit(
     cfg = model.cfg
     own = None
     if saved["config"].pair_size and saved["config"].pair_family:  # the run's own, to beat
-        own = Terms(cfg)
-        own.size, own.family = model.pair_size, model.pair_family
+        own = Terms(model.pair_size, model.pair_family)
     terms, history = fit(cfg, train, val, epochs=epochs, seed=seed, start=own, progress=progress)
     model.pair_size.load_state_dict(terms.size.state_dict())
     model.pair_family.load_state_dict(terms.family.state_dict())
@@ -272,11 +281,8 @@ def refit(
         f"{len(val)} validation samples kept (epoch {history['best_epoch']}, ATS "
         f"{history['val_ats']:.3f})"
     )
-    record_keys = {k: saved[k] for k in TRAINING_RECORD if k in saved}
-    record_keys["grafted"] = {**record_keys.get("grafted", {}), "pair_terms": how}
-    save_checkpoint(
-        out, {"model_config": cfg.to_dict(), **record_keys, "model": model.state_dict()}
-    )
+    saved["model_config"] = cfg.to_dict()  # with both terms
+    save_with_record(out, saved, model, "pair_terms", how)
     return summary
 
 
