@@ -99,3 +99,7 @@ def test_cli_refit(trained_ckpt, shard_dir, val_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):  # argparse names the value
         main([*args, "--epochs", "0"])
     assert "--epochs: 0 is not at least 1" in capsys.readouterr().err
+    json_out = [*args[: args.index("--out") + 1], str(tmp_path / "refit.json"),
+                *args[args.index("--out") + 2 :]]  # fmt: skip
+    assert main(json_out) == 2
+    assert "the summary goes beside it as .json" in capsys.readouterr().err

@@ -223,7 +223,11 @@ def _refit(args: argparse.Namespace) -> int:
     from .evaluate import iter_samples
     from .refit import refit
 
-    check_writable(args.out)
+    summary_path = args.out.with_suffix(".json")
+    if summary_path == args.out:
+        raise OutputError(f"--out {args.out}: the summary goes beside it as .json; name a .pt")
+    check_writable(args.out)  # both now, not after the record and the fit
+    check_writable(summary_path)
     summary = refit(
         args.ckpt,
         iter_samples(args.shards, args.samples),
@@ -233,7 +237,7 @@ def _refit(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=args.progress,
     )
-    args.out.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     start, best = summary["start_val_ats"], summary["best_epoch"]
     kept = "the model's own terms kept" if best == 0 else f"epoch {best} of {args.epochs}"
     own = "none" if start is None else f"{start:.3f}"
