@@ -227,3 +227,33 @@ def test_detector_lr_and_weight(shard_dir, tmp_path):
     assert detected > 0 and losses["loss"] == pytest.approx(pair + 2 * detected, rel=1e-5)
     with pytest.raises(TrainError, match="--detector-lr 0"):
         train(TrainArgs(shards=str(shard_dir), out=tmp_path, detector_lr=0.0))
+
+
+def test_pair_lr(shard_dir, tmp_path):
+    """--pair-lr steps the pairs' size and family terms, and nothing else, at its multiple of
+    the lr; a model without either term is refused by the flag's name."""
+    from tcmodel.train import build, make_loader, train_one_step
+
+    args = TrainArgs(
+        shards=str(shard_dir), out=tmp_path, preset="tiny", batch_size=2, warmup=0,
+        schedule="constant", detector_lr=3.0, pair_lr=10.0,
+    )  # fmt: skip
+    run = build(args, None, torch.device("cpu"), 1, 0)
+    train_one_step(run, args, next(iter(make_loader(args, run, None, torch.device("cpu")))))
+    rest, detector, pair = run.optimizer.param_groups
+    assert (rest["lr"], detector["lr"], pair["lr"]) == pytest.approx(
+        (args.lr, 3 * args.lr, 10 * args.lr)
+    )
+    terms = [*run.model.pair_size.parameters(), *run.model.pair_family.parameters()]
+    assert {id(p) for p in pair["params"]} == {id(p) for p in terms}
+    assert not {id(p) for p in pair["params"]} & {id(p) for p in rest["params"]}
+    with pytest.raises(TrainError, match="--pair-lr 10.0: the model has no size or family"):
+        build(
+            TrainArgs(
+                shards=str(shard_dir), out=tmp_path, preset="tiny", pair_lr=10.0,
+                model_overrides={"pair_size": False, "pair_family": False},
+            ),
+            None, torch.device("cpu"), 1, 0,
+        )  # fmt: skip
+    with pytest.raises(TrainError, match="--pair-lr -1"):
+        train(TrainArgs(shards=str(shard_dir), out=tmp_path, pair_lr=-1.0))

@@ -99,6 +99,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="W",
         help="the detector's losses at W against the pair branch's in the shared trunk",
     )
+    p.add_argument(
+        "--pair-lr",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="the pairs' size and family terms at X times --lr",
+    )
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--augment", action="store_true", help="extra depth noise and zoom")
@@ -136,6 +143,7 @@ def _train(args: argparse.Namespace) -> int:
             detector_warmup=args.detector_warmup,
             detector_lr=args.detector_lr,
             detector_weight=args.detector_weight,
+            pair_lr=args.pair_lr,
             workers=args.workers,
             seed=args.seed,
             augment=args.augment,

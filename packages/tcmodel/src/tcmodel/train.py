@@ -56,6 +56,9 @@ class TrainArgs:
     # this weight against the pair branch's (which dominate the shared trunk's gradient)
     detector_lr: float = 1.0
     detector_weight: float = 1.0
+    # the pairs' size and family terms at this multiple of --lr: a whole-model run underfits
+    # them (a refit on its frozen outputs adds 5 points, docs/model.md)
+    pair_lr: float = 1.0
     weight_decay: float = 1e-4
     clip: float = 10.0
     workers: int = 0
@@ -103,15 +106,26 @@ def pick_device(name: str, local_rank: int) -> torch.device:
     return torch.device(name)
 
 
-def param_groups(model: TCGRCNN, detector_lr: float) -> list[dict[str, Any]]:
-    """The optimiser's groups: everything at --lr first, then (with `detector_lr` != 1) the
-    detector's heads at that multiple of it (`lr_scale`, which `train_one_step` applies)."""
-    if detector_lr == 1.0:
-        return [{"params": list(model.parameters())}]
-    heads = {id(p) for pair in model.detection_heads for m in pair for p in m.parameters()}
-    rest = [p for p in model.parameters() if id(p) not in heads]
-    detector = [p for p in model.parameters() if id(p) in heads]
-    return [{"params": rest}, {"params": detector, "lr_scale": detector_lr}]
+def param_groups(model: TCGRCNN, detector_lr: float, pair_lr: float = 1.0) -> list[dict[str, Any]]:
+    """The optimiser's groups: everything at --lr first, then (where their multiple is not 1)
+    the detector's heads at `detector_lr` times it and the pairs' size and family terms at
+    `pair_lr` times it (`lr_scale`, which `train_one_step` applies)."""
+    faster: list[tuple[list[torch.nn.Module], float]] = []
+    if detector_lr != 1.0:
+        faster.append(([m for pair in model.detection_heads for m in pair], detector_lr))
+    if pair_lr != 1.0:
+        terms = [m for m in (model.pair_size, model.pair_family) if m is not None]
+        if not terms:
+            raise TrainError(f"--pair-lr {pair_lr}: the model has no size or family term")
+        faster.append((terms, pair_lr))
+    groups: list[dict[str, Any]] = []
+    taken: set[int] = set()
+    for modules, scale in faster:
+        params = [p for m in modules for p in m.parameters()]
+        taken |= {id(p) for p in params}
+        groups.append({"params": params, "lr_scale": scale})
+    rest = [p for p in model.parameters() if id(p) not in taken]
+    return [{"params": rest}, *groups]
 
 
 def make_optimizer(args: TrainArgs, params: Iterable[Any]) -> torch.optim.Optimizer:
@@ -232,6 +246,7 @@ RESUME_SAME = (
     "weight_decay",
     "batch_size",
     "detector_lr",
+    "pair_lr",
 )
 
 
@@ -276,7 +291,7 @@ def build(
     )
     torch.manual_seed(args.seed)  # the same initial weights on every rank
     model = TCGRCNN(cfg).to(device)
-    optimizer = make_optimizer(args, param_groups(model, args.detector_lr))
+    optimizer = make_optimizer(args, param_groups(model, args.detector_lr, args.pair_lr))
     run = Run(cfg, model, model, optimizer)
     if ckpt is not None:
         model.load_state_dict(ckpt["model"])
@@ -502,7 +517,7 @@ def train(
     """
     if args.detector_warmup < 0:
         raise TrainError(f"--detector-warmup {args.detector_warmup}: a number of steps, >= 0")
-    for name in ("detector_lr", "detector_weight"):
+    for name in ("detector_lr", "detector_weight", "pair_lr"):
         if not getattr(args, name) > 0:
             flag = "--" + name.replace("_", "-")
             raise TrainError(f"{flag} {getattr(args, name)}: a multiple, > 0")
