@@ -54,7 +54,7 @@ def main() -> None:
     samples = list(iter_samples(a.shard))
     extra = overrides(a.set)
     cfg = model_config("tc-grcnn-sr", "tiny", **extra)
-    ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale)
+    ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale, cfg.holes_on_table)
     args = TrainArgs(
         shards=None,
         out=a.out,

@@ -12,7 +12,7 @@ import argparse
 
 import numpy as np
 import torch
-from tcmodel.data import encode
+from tcmodel.data import collate, encode
 from tcmodel.evaluate import iter_samples
 from tcmodel.model.detection import propose_and_detect
 from tcmodel.predict import load
@@ -48,10 +48,12 @@ def main() -> None:
     scores: dict[str, list[float]] = {"target": [], "other": []}
     lost = []
     for s in iter_samples(a.shards, a.limit):
-        e = encode(s, cfg.input_size, cfg.depth_scale)
-        t = e["target"]
-        tool, parts = e["tool"][None], e["parts"][None]
-        levels = model.pyramid(model.trunk(torch.cat([tool, parts])))
+        batch = collate(
+            [encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)]
+        )
+        t = batch.targets[0]
+        tool, parts = batch.tool, batch.parts
+        levels, _ = model.levels(tool, parts, batch.views)
         images = torch.cat([tool, parts])
         proposals, _, detections, _ = propose_and_detect(
             model.detection_heads, images, levels, None, False

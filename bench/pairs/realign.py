@@ -59,7 +59,9 @@ def main() -> None:
         module.requires_grad_(True)
     params = [q for m in trained for q in m.parameters()]
     opt = torch.optim.AdamW(params, lr=a.lr)
-    data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
+    data = ShardDataset(
+        a.train, cfg.input_size, cfg.depth_scale, seed=a.seed, holes_on_table=cfg.holes_on_table
+    )
     loader = torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate)
     model.train()
     start, step = time.monotonic(), 0

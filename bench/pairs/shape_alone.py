@@ -55,7 +55,9 @@ def main() -> None:
         first = torch.tensor([0, *[c * (c - 1) // 2 for c in counts]]).cumsum(0)[:-1]
         return first + torch.stack([t["target"] for t in batch.targets])
 
-    data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
+    data = ShardDataset(
+        a.train, cfg.input_size, cfg.depth_scale, seed=a.seed, holes_on_table=cfg.holes_on_table
+    )
     stream = iter(torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate))
     start = time.monotonic()
     for step in range(1, a.steps + 1):
@@ -80,7 +82,10 @@ def main() -> None:
     minutes = (time.monotonic() - start) / 60
     branch.eval()
     scorer.eval()
-    test = ShardDataset(a.test, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
+    test = ShardDataset(
+        a.test, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1,
+        holes_on_table=cfg.holes_on_table,
+    )  # fmt: skip
     right, total, chance = 0, 0, 0.0
     with torch.no_grad():
         for batch in itertools.islice(

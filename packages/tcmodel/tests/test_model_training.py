@@ -29,7 +29,7 @@ def overfit(
     losses weighted `detector_weight`, cosine, batch 4): the run's summary, whose best
     validation ATS is on those same samples, and its seconds."""
     cfg = model_config("tc-grcnn-sr", "tiny")
-    ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale)
+    ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale, cfg.holes_on_table)
     args = TrainArgs(
         shards=None,
         out=out,
@@ -247,7 +247,7 @@ def test_pair_lr(shard_dir, tmp_path):
     terms = [*run.model.pair_size.parameters(), *run.model.pair_family.parameters()]
     assert {id(p) for p in pair["params"]} == {id(p) for p in terms}
     assert not {id(p) for p in pair["params"]} & {id(p) for p in rest["params"]}
-    with pytest.raises(TrainError, match="--pair-lr 10.0: the model has no size or family"):
+    with pytest.raises(TrainError, match=r"--pair-lr 10\.0: the model has no size or family"):
         build(
             TrainArgs(
                 shards=str(shard_dir), out=tmp_path, preset="tiny", pair_lr=10.0,

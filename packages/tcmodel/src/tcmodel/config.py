@@ -27,6 +27,7 @@ PAPER_NAMES = {
 # where rotations and attach points come from (docs/model.md): a CNN on top-down height maps in
 # the table frame, a CNN on image-plane depth crops, or the paper's linear heads
 GEOMETRIES = ("table", "crop", "heads")
+TRUNK_INPUTS = ("table", "median")
 REFERENCE_WIDTH = 640  # the paper's SR sides and anchor sizes are given at 640x480
 FPN_LEVELS = 3  # the trunk's layer1..3
 # tcgen's tool families (`tcgen.tools.FAMILIES`, sorted) and its standalone distractor parts'
@@ -137,6 +138,11 @@ class ModelConfig:
     # (docs/model.md, "The pairs' family term")
     pair_family: bool = True
     families: tuple[str, ...] = FAMILY_NAMES
+    # what the trunk (and so the detector) reads: "table", each pixel's height above the table
+    # plane fitted to the image, holes filled on that plane; or "median", the height above the
+    # image's median depth, holes at it (checkpoints before): under a tilted camera that is a ramp
+    # of up to +-12 cm across the table, several times a thin part's height (docs/model.md)
+    trunk_input: str = "table"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -150,6 +156,10 @@ class ModelConfig:
             raise ConfigError(f"unknown aggregate {self.aggregate!r}; one of sum, mean")
         if self.geometry not in GEOMETRIES:
             raise ConfigError(f"unknown geometry {self.geometry!r}; one of {', '.join(GEOMETRIES)}")
+        if self.trunk_input not in TRUNK_INPUTS:
+            raise ConfigError(
+                f"unknown trunk_input {self.trunk_input!r}; one of {', '.join(TRUNK_INPUTS)}"
+            )
         for name in ("pair_shape", "pair_size", "pair_family"):
             if getattr(self, name) and self.geometry != "table":
                 raise ConfigError(
@@ -187,6 +197,12 @@ class ModelConfig:
             raise ConfigError("max_parts must be at least 2: a pair needs two parts")
 
     @property
+    def holes_on_table(self) -> bool:
+        """Whether a depth map's holes are filled on its fitted table (the trunk reads heights
+        above that table, where a hole at the median depth would be a bump or a pit)."""
+        return self.trunk_input == "table"
+
+    @property
     def relation(self) -> str:
         return VARIANTS[self.variant][0]
 
@@ -222,6 +238,7 @@ class ModelConfig:
         kw.setdefault("pair_size", False)  # and before the size term
         kw.setdefault("pair_family", False)  # and before the family term
         kw.setdefault("table_refine", 0.0)  # and before the attach close-up
+        kw.setdefault("trunk_input", "median")  # and before the trunk read the table's heights
         return cls(**kw)
 
 

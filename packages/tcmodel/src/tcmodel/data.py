@@ -142,6 +142,7 @@ def encode(
     rng: np.random.Generator | None = None,
     shuffle_parts: bool = False,
     families: Sequence[str] = FAMILY_NAMES,
+    holes_on_table: bool = False,
 ) -> dict[str, Any]:
     """One sample -> {"tool", "parts": (1, h, w) inputs, "target": labels in input pixels, "meta"}.
 
@@ -150,9 +151,14 @@ def encode(
 
     Pair labels are reordered to the model's pair order: (0,1), (0,2), ..., (1,2), ...
     Each object's family is its index in `families` (the model's), `UNKNOWN` if not there.
+    `holes_on_table` as in `prepare_depth` (the model's `ModelConfig.holes_on_table`).
     """
-    tool, (sx, sy), tool_table = prepare_depth(sample.tool_depth, input_size, depth_scale)
-    parts_image, _, parts_table = prepare_depth(sample.parts_depth, input_size, depth_scale)
+    tool, (sx, sy), tool_table = prepare_depth(
+        sample.tool_depth, input_size, depth_scale, holes_on_table
+    )
+    parts_image, _, parts_table = prepare_depth(
+        sample.parts_depth, input_size, depth_scale, holes_on_table
+    )
     K = scale_intrinsics(sample.camera.intrinsics, sx, sy)
     views = {
         "tool_K": K,
@@ -408,6 +414,7 @@ class ShardDataset(IterableDataset):
         reader: Callable[[Path], Reader] = open_reader,
         paths: Sequence[Path] | None = None,
         families: Sequence[str] = FAMILY_NAMES,
+        holes_on_table: bool = False,
     ) -> None:
         super().__init__()
         self.paths = list(paths) if paths is not None else resolve(shards)
@@ -428,6 +435,7 @@ class ShardDataset(IterableDataset):
         self.depth_scale = depth_scale
         self.shuffle, self.buffer, self.seed, self.epochs = shuffle, buffer, seed, epochs
         self.augment, self.keep_sample, self.families = augment, keep_sample, families
+        self.holes_on_table = holes_on_table
         r, w = distributed_rank()
         self.rank = r if rank is None else rank
         self.world_size = w if world_size is None else world_size
@@ -473,6 +481,7 @@ class ShardDataset(IterableDataset):
                     rng,
                     self.shuffle,
                     self.families,
+                    self.holes_on_table,
                 )
                 item["meta"]["stream"] = (consumer, epoch, pos)
                 item["meta"]["shard"] = str(self.paths[shard])

@@ -152,11 +152,12 @@ class Predictor:
         size, the per-object geometry included) and (sx, sy), which multiply the depth maps'
         pixel coordinates into the input's."""
         camera = as_camera(camera)
+        cfg = self.cfg
         tool, scale, tool_table = prepare_depth(
-            depth_m(tool_depth), self.cfg.input_size, self.cfg.depth_scale
+            depth_m(tool_depth), cfg.input_size, cfg.depth_scale, cfg.holes_on_table
         )
         parts, _, parts_table = prepare_depth(
-            depth_m(parts_depth), self.cfg.input_size, self.cfg.depth_scale
+            depth_m(parts_depth), cfg.input_size, cfg.depth_scale, cfg.holes_on_table
         )
         views = None
         if camera is not None:

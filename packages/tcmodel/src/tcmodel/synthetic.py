@@ -199,7 +199,10 @@ class MemoryReader:
 
 
 def memory_dataset(
-    samples: list[Sample], input_size: tuple[int, int], depth_scale: float
+    samples: list[Sample],
+    input_size: tuple[int, int],
+    depth_scale: float,
+    holes_on_table: bool = False,
 ) -> ShardDataset:
     """A training stream over `samples` held in memory, read as from a shard: what the overfit
     test and its benchmark train on."""
@@ -212,4 +215,5 @@ def memory_dataset(
         seed=0,
         reader=lambda _: reader,
         paths=[Path("memory")],
+        holes_on_table=holes_on_table,
     )

@@ -470,6 +470,7 @@ def make_loader(
             seed=args.seed,
             augment=Augment() if args.augment else None,
             families=cfg.families,
+            holes_on_table=cfg.holes_on_table,
         )
     dataset.resume(run.data_state)
     return DataLoader(

@@ -22,7 +22,7 @@ from .rois import RoIs
 from .rpn import build_rpn
 from .shape_pairs import ShapePairs
 from .sizes import SIZE_DIM
-from .table import Views, pixels_per_metre, scenes
+from .table import Scene, Views, above_table, pixels_per_metre, scenes
 from .table_geometry import TableGeometry
 from .targets import false_parts, jitter_boxes, with_false_parts
 from .trunk import Trunk
@@ -118,21 +118,34 @@ class TCGRCNN(nn.Module):
         geometry branch needs to work in metres."""
         if targets is not None and boxes is not None:
             raise ValueError("give targets (training) or boxes (--gt-boxes), not both")
-        levels = self.pyramid(self.trunk(torch.cat([tool, parts])))
+        levels, seen = self.levels(tool, parts, views)
         features = levels[self.pyramid.pair_level]
         if boxes is not None:
             return self.pair_branch(
-                tool, parts, features, list(boxes[0]), list(boxes[1]), None, None, views
+                tool, parts, features, list(boxes[0]), list(boxes[1]), None, None, views, seen
             )
         tool_boxes, tool_scores, part_boxes, part_scores, targets, losses = self.detect(
             tool, parts, levels, targets
         )
         result = self.pair_branch(
-            tool, parts, features, tool_boxes, part_boxes, tool_scores, part_scores, views
+            tool, parts, features, tool_boxes, part_boxes, tool_scores, part_scores, views, seen
         )
         if targets is not None:
             result.losses = {**losses, **self.criterion(result, targets)}
         return result
+
+    def levels(
+        self, tool: Tensor, parts: Tensor, views: Views | None
+    ) -> tuple[list[Tensor], tuple[Scene, Scene] | None]:
+        """The trunk's and pyramid's levels of the B tool images then the B parts images, and
+        the images' scenes where the trunk's input (heights above the table) needed them."""
+        if self.cfg.trunk_input != "table":
+            return self.pyramid(self.trunk(torch.cat([tool, parts]))), None
+        if views is None:
+            raise ValueError("a trunk that reads heights above the table needs the camera (views)")
+        seen = scenes(tool, parts, views, self.cfg.depth_scale)
+        heights = torch.cat([above_table(s, self.cfg.depth_scale) for s in seen])
+        return self.pyramid(self.trunk(heights)), seen
 
     def detect(
         self,
@@ -183,17 +196,19 @@ class TCGRCNN(nn.Module):
         tool_scores: list[Tensor] | None,
         part_scores: list[Tensor] | None,
         views: Views | None = None,
+        seen: tuple[Scene, Scene] | None = None,
     ) -> TCOutput:
         """RoIs, pair features, relation and heads on the given boxes (features: the pyramid's
         pair level, the B tool images then the B parts images), and the geometry branch on the
-        images."""
+        images; `seen`, the images' scenes where the trunk's input needed them already."""
         b = len(tool_boxes)
         device = features.device
-        tool_scale = part_scale = seen = None
+        tool_scale = part_scale = None
         if self.rois.square and self.rois.metric:
             if views is None:
                 raise ValueError("metric square RoIs need the camera (views)")
-            seen = scenes(tool, parts, views, self.cfg.depth_scale)
+            if seen is None:
+                seen = scenes(tool, parts, views, self.cfg.depth_scale)
             tool_scale = pixels_per_metre(seen[0], views.tool_K, tool_boxes)
             part_scale = pixels_per_metre(seen[1], views.parts_K, part_boxes)
         tool_pooled, _ = self.rois(features[:b], tool_boxes, "tool", tool_scale)

@@ -2,8 +2,10 @@
 
 The table is the bulk of every depth map, so the per-image median of the valid depths is the table
 level whatever the camera height; heights above it (in units of `depth_scale`) are what the trunk
-sees. Holes (depth 0) read as table level rather than as a cliff. Sizes are kept as they are in
-the image (the resize is the same for every sample of a camera), which SR RoIs rely on.
+sees. Holes (depth 0) read as table level rather than as a cliff: the median's, or (for models
+whose trunk reads heights above the fitted table) the fitted plane's under each hole. Sizes are
+kept as they are in the image (the resize is the same for every sample of a camera), which SR
+RoIs rely on.
 """
 
 from __future__ import annotations
@@ -13,26 +15,79 @@ import torch
 import torch.nn.functional as F
 from tcgen.camera import depth_m
 
+PLANE_STEP = 4  # every fourth pixel each way is plenty for three parameters
+PLANE_BANDS = (0.03, 0.01, 0.005)  # m: each refit keeps the pixels this near the last plane
 
-def normalise_depth(depth_m: torch.Tensor, depth_scale: float) -> tuple[torch.Tensor, float]:
+
+def inverse_depth_plane(depth_m: torch.Tensor, valid: torch.Tensor) -> torch.Tensor | None:
+    """(H, W) depth in metres and where it reads -> (a, b, c) of the table plane's inverse depth
+    a u + b v + c at pixel (u, v), None where too little reads to fit one. A plane's inverse
+    depth is linear in the pixel whatever the camera's intrinsics; the refits in `PLANE_BANDS`
+    drop the objects on the table, as `table.fit_tables` does for the geometry branch."""
+    z = depth_m[::PLANE_STEP, ::PLANE_STEP].double()
+    keep = valid[::PLANE_STEP, ::PLANE_STEP]
+    v, u = torch.meshgrid(
+        torch.arange(z.shape[0], dtype=z.dtype) * PLANE_STEP,
+        torch.arange(z.shape[1], dtype=z.dtype) * PLANE_STEP,
+        indexing="ij",
+    )
+    design = torch.stack([u[keep], v[keep], torch.ones_like(u[keep])], -1)
+    z = z[keep]
+    coef = None
+    near = torch.ones_like(z, dtype=torch.bool)
+    for band in (None, *PLANE_BANDS):
+        if coef is not None:
+            plane = 1.0 / (design @ coef).clamp(min=1e-6)
+            near = (z - plane).abs() < band
+        if int(near.sum()) < 3:
+            return coef
+        x = design[near]
+        coef = torch.linalg.solve(x.T @ x, x.T @ (1.0 / z[near]))
+    return coef
+
+
+def fill_holes_on_table(depth_m: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(H, W) depth with each hole at the depth of the fitted table under it (left at 0 where
+    no table fits)."""
+    coef = inverse_depth_plane(depth_m, valid)
+    holes = (~valid).nonzero()
+    if coef is None or len(holes) == 0:
+        return depth_m
+    inverse = holes.flip(-1).to(coef.dtype) @ coef[:2] + coef[2]
+    filled = depth_m.clone()
+    filled[holes[:, 0], holes[:, 1]] = (1.0 / inverse.clamp(min=1e-6)).to(depth_m.dtype)
+    return filled
+
+
+def normalise_depth(
+    depth_m: torch.Tensor, depth_scale: float, holes_on_table: bool = False
+) -> tuple[torch.Tensor, float]:
     """(H, W) depth in metres, 0 = no reading -> ((H, W) height above the table / depth_scale,
-    the table's depth in metres: 0 when nothing reads)."""
+    the table's depth in metres: 0 when nothing reads). Holes read as the median depth, or with
+    `holes_on_table` as the fitted table's depth under them."""
     valid = depth_m > 0
     if not bool(valid.any()):
         return torch.zeros_like(depth_m), 0.0
     table = depth_m[valid].median()
+    if holes_on_table:
+        depth_m = fill_holes_on_table(depth_m, valid)
+        valid = depth_m > 0
     x = (table - depth_m) / depth_scale
     x = torch.where(valid, x, torch.zeros_like(x))
     return x.clamp_(-4.0, 12.0), float(table)
 
 
 def prepare_depth(
-    depth: np.ndarray | torch.Tensor, input_size: tuple[int, int], depth_scale: float
+    depth: np.ndarray | torch.Tensor,
+    input_size: tuple[int, int],
+    depth_scale: float,
+    holes_on_table: bool = False,
 ) -> tuple[torch.Tensor, tuple[float, float], float]:
     """Depth (uint16 millimetres or float metres, (H, W)) -> ((1, h, w) input, (sx, sy), the
     table's depth in metres).
 
-    (sx, sy) multiply native pixel coordinates into input ones.
+    (sx, sy) multiply native pixel coordinates into input ones; `holes_on_table` as in
+    `normalise_depth`.
     """
     if isinstance(depth, np.ndarray):
         if depth.ndim != 2:
@@ -41,7 +96,7 @@ def prepare_depth(
     depth = depth.float()
     h0, w0 = depth.shape
     w, h = input_size
-    x, table = normalise_depth(depth, depth_scale)
+    x, table = normalise_depth(depth, depth_scale, holes_on_table)
     x = x[None, None]
     if (h0, w0) != (h, w):
         x = F.interpolate(x, size=(h, w), mode="bilinear", align_corners=False, antialias=True)
