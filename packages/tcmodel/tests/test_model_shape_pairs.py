@@ -49,17 +49,19 @@ def test_the_shape_term_needs_the_table_frame_branch():
     del old["pair_shape"]  # a checkpoint from before the term builds without it
     assert not ModelConfig.from_dict(old).pair_shape
 
-    def flags(geometry, pair_shape=None, pair_size=None, pair_family=None):
+    def flags(geometry, pair_shape=None, pair_size=None, pair_family=None, trunk_input=None):
         return model_overrides(
             argparse.Namespace(
                 geometry=geometry,
                 pair_shape=pair_shape,
                 pair_size=pair_size,
                 pair_family=pair_family,
+                trunk_input=trunk_input,
             )
         )
 
     assert flags(None) == {}
+    assert flags(None, trunk_input="median") == {"trunk_input": "median"}
     assert flags("crop") == {
         "geometry": "crop",
         "pair_shape": False,

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from .arguments import OutputError, check_writable, device_name, device_or_auto, positive_int
-from .config import GEOMETRIES, PRESETS, VARIANTS, ConfigError
+from .config import GEOMETRIES, PRESETS, TRUNK_INPUTS, VARIANTS, ConfigError
 
 
 def model_overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -22,6 +22,8 @@ def model_overrides(args: argparse.Namespace) -> dict[str, object]:
     out: dict[str, object] = {}
     if args.geometry:
         out["geometry"] = args.geometry
+    if args.trunk_input:
+        out["trunk_input"] = args.trunk_input
     for name in ("pair_shape", "pair_size", "pair_family"):
         if getattr(args, name) is not None:
             out[name] = getattr(args, name)
@@ -41,6 +43,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         choices=list(GEOMETRIES),
         help="where rotations and attach points come from (docs/model.md); "
         "default: the config's, the table-frame branch",
+    )
+    p.add_argument(
+        "--trunk-input",
+        choices=list(TRUNK_INPUTS),
+        help="what the trunk reads: heights above the fitted table (the default) or above the "
+        "image's median depth (models before; docs/model.md, 'What the trunk reads')",
     )
     p.add_argument(
         "--pair-shape",
