@@ -71,21 +71,28 @@ def test_a_part_of_the_tools_family_scores_higher_and_the_pair_loss_only_sets_th
 
 
 def test_the_family_loss_trains_the_classifiers(generated_samples):
-    """With the term the model's losses hold the family loss, and a few steps on it lower it."""
+    """With the term the model's losses hold the family loss, and a few steps on it halve it
+    (the last five steps' mean: the boxes are jittered anew each step, so one step's loss moves
+    by a third)."""
     torch.manual_seed(0)
     cfg = model_config("tc-grcnn-sr", "tiny", pair_family=True)
     model = TCGRCNN(cfg)
-    batch = collate([encode(s, cfg.input_size, cfg.depth_scale) for s in generated_samples[:4]])
+    batch = collate(
+        [
+            encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)
+            for s in generated_samples[:4]
+        ]
+    )
     opt = torch.optim.Adam(model.pair_family.parameters(), lr=3e-3)
-    first = None
+    losses = []
     for _ in range(30):
         out = model(batch.tool, batch.parts, targets=batch.targets, views=batch.views)
         loss = out.losses["family"]
-        first = loss.item() if first is None else first
+        losses.append(loss.item())
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert loss.item() < 0.5 * first
+    assert sum(losses[-5:]) / 5 < 0.5 * losses[0]
 
 
 def test_the_family_term_needs_the_table_frame_branch_and_is_off_in_older_checkpoints():
