@@ -15,8 +15,9 @@ import torch
 import torch.nn.functional as F
 from tcgen.camera import depth_m
 
-PLANE_STEP = 4  # every fourth pixel each way is plenty for three parameters
-PLANE_BANDS = (0.03, 0.01, 0.005)  # m: each refit keeps the pixels this near the last plane
+from .table import PLANE_BANDS
+
+FIT_STEP = 4  # every fourth pixel each way is plenty for three parameters, at native size
 
 
 def inverse_depth_plane(depth_m: torch.Tensor, valid: torch.Tensor) -> torch.Tensor | None:
@@ -24,11 +25,11 @@ def inverse_depth_plane(depth_m: torch.Tensor, valid: torch.Tensor) -> torch.Ten
     a u + b v + c at pixel (u, v), None where too little reads to fit one. A plane's inverse
     depth is linear in the pixel whatever the camera's intrinsics; the refits in `PLANE_BANDS`
     drop the objects on the table, as `table.fit_tables` does for the geometry branch."""
-    z = depth_m[::PLANE_STEP, ::PLANE_STEP].double()
-    keep = valid[::PLANE_STEP, ::PLANE_STEP]
+    z = depth_m[::FIT_STEP, ::FIT_STEP].double()
+    keep = valid[::FIT_STEP, ::FIT_STEP]
     v, u = torch.meshgrid(
-        torch.arange(z.shape[0], dtype=z.dtype) * PLANE_STEP,
-        torch.arange(z.shape[1], dtype=z.dtype) * PLANE_STEP,
+        torch.arange(z.shape[0], dtype=z.dtype) * FIT_STEP,
+        torch.arange(z.shape[1], dtype=z.dtype) * FIT_STEP,
         indexing="ij",
     )
     design = torch.stack([u[keep], v[keep], torch.ones_like(u[keep])], -1)
