@@ -34,7 +34,10 @@ def bench(preset: str, variant: str, device: torch.device, batch: int, steps: in
     samples = [make_sample(0, i, size=(640, 480)) for i in range(max(batch, 4))]
     model = TCGRCNN(cfg).to(device)
     opt = torch.optim.SGD(model.parameters(), lr=1e-3, momentum=0.9)
-    items = [encode(s, cfg.input_size, cfg.depth_scale) for s in samples[:batch]]
+    items = [
+        encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)
+        for s in samples[:batch]
+    ]
     b = collate(items).to(device)
     model.train()
 

@@ -205,7 +205,9 @@ def main() -> None:
         return branch(batch.tool, batch.parts, tool_boxes, part_boxes)
 
     opt = torch.optim.AdamW(trained, lr=a.lr)
-    data = ShardDataset(a.train, cfg.input_size, cfg.depth_scale, seed=a.seed)
+    data = ShardDataset(
+        a.train, cfg.input_size, cfg.depth_scale, seed=a.seed, holes_on_table=cfg.holes_on_table
+    )
     stream = iter(torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate))
     start, step = time.monotonic(), 0
     while time.monotonic() - start < a.minutes * 60 and step != a.steps:
@@ -236,7 +238,10 @@ def main() -> None:
             )
     minutes = (time.monotonic() - start) / 60
     branch.eval()
-    test = ShardDataset(a.test, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
+    test = ShardDataset(
+        a.test, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1,
+        holes_on_table=cfg.holes_on_table,
+    )  # fmt: skip
     degs, pxs, centres, headings, tools = [], [], [], [], []
     with torch.no_grad():
         for batch in itertools.islice(

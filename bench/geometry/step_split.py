@@ -34,7 +34,9 @@ def main() -> None:
     cfg = model_config("tc-grcnn-sr", "small", table_width=a.table_width, table_cells=a.table_cells)
     model = TCGRCNN(cfg).train()
     opt = torch.optim.AdamW(model.parameters(), 1e-3)
-    data = ShardDataset(a.shards, cfg.input_size, cfg.depth_scale, seed=0)
+    data = ShardDataset(
+        a.shards, cfg.input_size, cfg.depth_scale, seed=0, holes_on_table=cfg.holes_on_table
+    )
     loader = torch.utils.data.DataLoader(data, batch_size=a.batch, collate_fn=collate)
     batches = list(itertools.islice(iter(loader), a.steps + 1))
 

@@ -102,7 +102,10 @@ def main() -> None:
     branch = TableGeometry(cfg)
     branch.load_state_dict(weights)
     branch.eval()
-    data = ShardDataset(a.shards, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1)
+    data = ShardDataset(
+        a.shards, cfg.input_size, cfg.depth_scale, shuffle=False, epochs=1,
+        holes_on_table=cfg.holes_on_table,
+    )  # fmt: skip
     loader = torch.utils.data.DataLoader(data, batch_size=8, collate_fn=collate)
     rows = []
     with torch.no_grad():

@@ -16,7 +16,12 @@ from tcmodel.model.table import Views
 
 
 def batch(samples, cfg, n=2):
-    return collate([encode(s, cfg.input_size, cfg.depth_scale) for s in samples[:n]])
+    return collate(
+        [
+            encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)
+            for s in samples[:n]
+        ]
+    )
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))

@@ -120,7 +120,10 @@ def test_the_branch_overfits_the_parts_of_a_few_samples(samples):
     torch.manual_seed(0)
     cfg = model_config("tc-grcnn-sr", "tiny")
     branch = GeometryBranch(cfg)
-    items = [encode(s, cfg.input_size, cfg.depth_scale) for s in samples]
+    items = [
+        encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)
+        for s in samples
+    ]
     batch = collate(items)
     t = batch.targets
     tool_boxes = [x["tool_box"] for x in t]

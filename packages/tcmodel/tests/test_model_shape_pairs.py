@@ -83,7 +83,12 @@ def test_the_fitness_loss_trains_the_shape_vectors(generated_samples):
         torch.manual_seed(0)
         cfg = model_config("tc-grcnn-sr", "tiny", pair_shape=on)
         model = TCGRCNN(cfg)
-        batch = collate([encode(s, cfg.input_size, cfg.depth_scale) for s in generated_samples[:2]])
+        batch = collate(
+            [
+                encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)
+                for s in generated_samples[:2]
+            ]
+        )
         out = model(batch.tool, batch.parts, targets=batch.targets, views=batch.views)
         out.losses["fitness"].backward()
         grad = model.geometry.part_net.features[0].weight.grad

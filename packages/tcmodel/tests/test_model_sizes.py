@@ -113,7 +113,12 @@ def test_the_fitness_loss_trains_the_size_term_and_old_configs_have_none(generat
     torch.manual_seed(0)
     cfg = model_config("tc-grcnn-sr", "tiny", pair_size=True)
     model = TCGRCNN(cfg)
-    batch = collate([encode(s, cfg.input_size, cfg.depth_scale) for s in generated_samples[:2]])
+    batch = collate(
+        [
+            encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)
+            for s in generated_samples[:2]
+        ]
+    )
     out = model(batch.tool, batch.parts, targets=batch.targets, views=batch.views)
     sizes = out.objects.part_poses.sizes
     assert sizes.shape == (sum(len(b) for b in out.part_boxes), SIZE_DIM)  # hard negatives too

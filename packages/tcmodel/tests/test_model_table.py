@@ -51,7 +51,12 @@ K = torch.tensor([[200.0, 0.0, 127.5], [0.0, 200.0, 95.5], [0.0, 0.0, 1.0]])
 def batch():
     cfg = model_config("tc-grcnn-sr", "tiny", geometry="table")
     samples = [generate_sample(CONFIG, 13, i) for i in range(4)]
-    return cfg, collate([encode(s, cfg.input_size, cfg.depth_scale) for s in samples])
+    return cfg, collate(
+        [
+            encode(s, cfg.input_size, cfg.depth_scale, holes_on_table=cfg.holes_on_table)
+            for s in samples
+        ]
+    )
 
 
 def on_labels_boxes(branch: TableGeometry, b):

@@ -13,8 +13,8 @@ from tcgen.generate import generate_sample
 from tcmodel.config import ConfigError, ModelConfig, model_config
 from tcmodel.data import collate, encode
 from tcmodel.model import TCGRCNN
-from tcmodel.model.table import above_table, scene, scenes
-from tcmodel.model.transform import normalise_depth, prepare_depth
+from tcmodel.model.table import scene, scenes
+from tcmodel.model.transform import above_table, normalise_depth, prepare_depth
 
 K = torch.tensor([[300.0, 0.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
 SIZE = (320, 240)
@@ -57,14 +57,28 @@ def test_a_block_reads_its_height_anywhere_on_a_tilted_table():
     """The same 1 cm block near and far reads 1 cm above the fitted table, the bare table 0;
     above the median depth (what the trunk read before) they differ by more than a block."""
     image, _, table = prepare_depth(tilted_table(), SIZE, 0.05, holes_on_table=True)
-    heights = above_table(scene(image[None], K[None], torch.tensor([table]), 0.05), 0.05)[0, 0]
-    heights = heights * 0.05
+    seen = scene(image[None], K[None], torch.tensor([table]), 0.05)
+    heights = above_table(seen, image[None], 0.05)[0, 0] * 0.05
     centres = [(b[0].start + 15, b[1].start + 25) for b in BLOCKS]
     for v, u in centres:
         assert float(heights[v, u]) == pytest.approx(0.01, abs=1e-3)
     assert float(heights[120:170, 100:200].abs().max()) < 1e-3
     median_relative = [float(image[0, v, u]) * 0.05 for v, u in centres]
     assert abs(median_relative[0] - median_relative[1]) > 0.02
+
+
+def test_the_floor_beyond_the_table_stays_at_the_far_end():
+    """Pixels beyond the table's edge, clipped 20 cm behind the median depth in the prepared
+    depth, keep that clip in the heights rather than reading as a ramp above a tilted plane."""
+    depth = tilted_table()
+    depth[:, 300:] = 2.0  # the floor, more than a metre behind the table
+    image, _, table = prepare_depth(depth, SIZE, 0.05, holes_on_table=True)
+    assert bool((image[0, :, 305:] == -4.0).all())
+    heights = above_table(
+        scene(image[None], K[None], torch.tensor([table]), 0.05), image[None], 0.05
+    )
+    assert bool((heights[0, 0, :, 305:] == -4.0).all())
+    assert float(heights[0, 0, 120:170, 100:200].abs().max()) < 1e-3 / 0.05
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +106,9 @@ def test_the_trunk_reads_heights_above_the_table(samples):
     )
     fed = trunk_input_of(TCGRCNN(cfg), batch)
     tool, parts = scenes(batch.tool, batch.parts, batch.views, cfg.depth_scale)
-    expected = torch.cat([above_table(tool, cfg.depth_scale), above_table(parts, cfg.depth_scale)])
+    expected = torch.cat(
+        [above_table(tool, batch.tool, cfg.depth_scale), above_table(parts, batch.parts, 0.05)]
+    )
     torch.testing.assert_close(fed, expected)
     assert not torch.allclose(fed, torch.cat([batch.tool, batch.parts]), atol=1e-2)
 
@@ -110,3 +126,16 @@ def test_checkpoints_from_before_read_the_median_and_a_wrong_name_is_refused():
     assert not ModelConfig.from_dict(old).holes_on_table
     with pytest.raises(ConfigError, match="trunk_input 'plane'"):
         model_config("tc-grcnn-sr", "small", trunk_input="plane")
+
+
+def test_training_refuses_data_prepared_for_another_input(samples, tmp_path):
+    """Data with the holes at the median fed to a model whose trunk reads the table's heights
+    would train it on bumps its evaluation never shows: refused, naming the setting."""
+    from tcmodel.synthetic import memory_dataset
+    from tcmodel.train import TrainArgs, TrainError, train
+
+    cfg = model_config("tc-grcnn-sr", "tiny")
+    ds = memory_dataset(samples, cfg.input_size, cfg.depth_scale, holes_on_table=False)
+    args = TrainArgs(shards=None, out=tmp_path, preset="tiny", steps=1, progress=False)
+    with pytest.raises(TrainError, match=r"holes_on_table is False, the model.s .* True"):
+        train(args, dataset=ds)

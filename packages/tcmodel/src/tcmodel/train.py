@@ -472,6 +472,11 @@ def make_loader(
             families=cfg.families,
             holes_on_table=cfg.holes_on_table,
         )
+    if dataset.holes_on_table != cfg.holes_on_table:
+        raise TrainError(
+            f"the dataset's holes_on_table is {dataset.holes_on_table}, the model's (trunk_input "
+            f"{cfg.trunk_input!r}) {cfg.holes_on_table}: make the dataset with the model's"
+        )
     dataset.resume(run.data_state)
     return DataLoader(
         dataset,

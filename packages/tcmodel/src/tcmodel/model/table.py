@@ -154,13 +154,6 @@ class Scene:
         return flat.amin(1), flat.amax(1)
 
 
-def above_table(seen: Scene, depth_scale: float) -> Tensor:
-    """(B, 1, h, w) each pixel's height above its image's fitted table / depth_scale, clipped as
-    the prepared depth is: what a trunk with `trunk_input="table"` reads, the same for a part
-    anywhere on a tilted table."""
-    return (seen.heights / depth_scale).clamp(-4.0, 12.0)[:, None]
-
-
 def scene(images: Tensor, K: Tensor, table: Tensor, depth_scale: float) -> Scene:
     return Scene.of(points(images, K, table, depth_scale))
 

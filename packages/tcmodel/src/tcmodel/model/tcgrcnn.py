@@ -22,9 +22,10 @@ from .rois import RoIs
 from .rpn import build_rpn
 from .shape_pairs import ShapePairs
 from .sizes import SIZE_DIM
-from .table import Scene, Views, above_table, pixels_per_metre, scenes
+from .table import Scene, Views, pixels_per_metre, scenes
 from .table_geometry import TableGeometry
 from .targets import false_parts, jitter_boxes, with_false_parts
+from .transform import above_table
 from .trunk import Trunk
 
 # the geometry branch's losses (crop-side units, chordal distance) weighted to the order of the
@@ -115,7 +116,8 @@ class TCGRCNN(nn.Module):
         instead, (tool (1, 4), parts (n, 4)) per sample in input pixels, the pair branch reads
         those and no box is detected (geometry judged apart from detection: --gt-boxes). `views`
         (the camera at the input size, each image's table depth) are what the table-frame
-        geometry branch needs to work in metres."""
+        geometry branch, the metric RoIs and a trunk that reads heights above the table need to
+        work in metres."""
         if targets is not None and boxes is not None:
             raise ValueError("give targets (training) or boxes (--gt-boxes), not both")
         levels, seen = self.levels(tool, parts, views)
@@ -136,7 +138,7 @@ class TCGRCNN(nn.Module):
 
     def levels(
         self, tool: Tensor, parts: Tensor, views: Views | None
-    ) -> tuple[list[Tensor], tuple[Scene, Scene] | None]:
+    ) -> tuple[dict[str, Tensor], tuple[Scene, Scene] | None]:
         """The trunk's and pyramid's levels of the B tool images then the B parts images, and
         the images' scenes where the trunk's input (heights above the table) needed them."""
         if self.cfg.trunk_input != "table":
@@ -144,7 +146,12 @@ class TCGRCNN(nn.Module):
         if views is None:
             raise ValueError("a trunk that reads heights above the table needs the camera (views)")
         seen = scenes(tool, parts, views, self.cfg.depth_scale)
-        heights = torch.cat([above_table(s, self.cfg.depth_scale) for s in seen])
+        heights = torch.cat(
+            [
+                above_table(seen[0], tool, self.cfg.depth_scale),
+                above_table(seen[1], parts, self.cfg.depth_scale),
+            ]
+        )
         return self.pyramid(self.trunk(heights)), seen
 
     def detect(

@@ -1,11 +1,12 @@
-"""Depth maps in metres -> the trunk's normalised, fixed-size input, and pixels back again.
+"""Depth maps in metres -> the model's normalised, fixed-size input, and pixels back again.
 
 The table is the bulk of every depth map, so the per-image median of the valid depths is the table
-level whatever the camera height; heights above it (in units of `depth_scale`) are what the trunk
-sees. Holes (depth 0) read as table level rather than as a cliff: the median's, or (for models
-whose trunk reads heights above the fitted table) the fitted plane's under each hole. Sizes are
-kept as they are in the image (the resize is the same for every sample of a camera), which SR
-RoIs rely on.
+level whatever the camera height; heights above it (in units of `depth_scale`) are the prepared
+input, which the geometry branch turns back into metres, and what the trunk of models from before
+`trunk_input="table"` sees (new models' trunks read `above_table`). Holes (depth 0) read as table
+level rather than as a cliff: the median's, or (for those new models) the fitted plane's under
+each hole. Sizes are kept as they are in the image (the resize is the same for every sample of a
+camera), which SR RoIs rely on.
 """
 
 from __future__ import annotations
@@ -14,8 +15,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from tcgen.camera import depth_m
+from torch import Tensor
 
-from .table import PLANE_BANDS
+from .table import PLANE_BANDS, Scene
+
+INPUT_RANGE = (-4.0, 12.0)  # the prepared depth's heights, in units of depth_scale
 
 FIT_STEP = 4  # every fourth pixel each way is plenty for three parameters, at native size
 
@@ -23,13 +27,14 @@ FIT_STEP = 4  # every fourth pixel each way is plenty for three parameters, at n
 def inverse_depth_plane(depth_m: torch.Tensor, valid: torch.Tensor) -> torch.Tensor | None:
     """(H, W) depth in metres and where it reads -> (a, b, c) of the table plane's inverse depth
     a u + b v + c at pixel (u, v), None where too little reads to fit one. A plane's inverse
-    depth is linear in the pixel whatever the camera's intrinsics; the refits in `PLANE_BANDS`
-    drop the objects on the table, as `table.fit_tables` does for the geometry branch."""
+    depth is linear in the pixel whatever the camera's intrinsics; the refits keep the pixels
+    within `PLANE_BANDS` of the last plane in depth (a little stricter than `table.fit_tables`'
+    distance from it), which drops the objects on the table."""
     z = depth_m[::FIT_STEP, ::FIT_STEP].double()
     keep = valid[::FIT_STEP, ::FIT_STEP]
     v, u = torch.meshgrid(
-        torch.arange(z.shape[0], dtype=z.dtype) * FIT_STEP,
-        torch.arange(z.shape[1], dtype=z.dtype) * FIT_STEP,
+        torch.arange(z.shape[0], dtype=z.dtype, device=z.device) * FIT_STEP,
+        torch.arange(z.shape[1], dtype=z.dtype, device=z.device) * FIT_STEP,
         indexing="ij",
     )
     design = torch.stack([u[keep], v[keep], torch.ones_like(u[keep])], -1)
@@ -42,8 +47,7 @@ def inverse_depth_plane(depth_m: torch.Tensor, valid: torch.Tensor) -> torch.Ten
             near = (z - plane).abs() < band
         if int(near.sum()) < 3:
             return coef
-        x = design[near]
-        coef = torch.linalg.solve(x.T @ x, x.T @ (1.0 / z[near]))
+        coef = torch.linalg.lstsq(design[near], (1.0 / z[near])[:, None]).solution[:, 0]
     return coef
 
 
@@ -75,7 +79,18 @@ def normalise_depth(
         valid = depth_m > 0
     x = (table - depth_m) / depth_scale
     x = torch.where(valid, x, torch.zeros_like(x))
-    return x.clamp_(-4.0, 12.0), float(table)
+    return x.clamp_(*INPUT_RANGE), float(table)
+
+
+def above_table(seen: Scene, images: Tensor, depth_scale: float) -> Tensor:
+    """(B, 1, h, w) each pixel's height above its image's fitted table / depth_scale, in the
+    prepared depth's range: what a trunk with `trunk_input="table"` reads, the same for a part
+    anywhere on a tilted table. Pixels `images` (the prepared depth) clipped at its far end,
+    the floor beyond the table's edge, stay there: set back at the clip's depth and measured
+    from a tilted plane they would read as a raised ramp."""
+    low, high = INPUT_RANGE
+    heights = (seen.heights / depth_scale).clamp(low, high)[:, None]
+    return torch.where(images <= low, torch.full_like(heights, low), heights)
 
 
 def prepare_depth(
