@@ -56,8 +56,8 @@ class TrainArgs:
     # this weight against the pair branch's (which dominate the shared trunk's gradient)
     detector_lr: float = 1.0
     detector_weight: float = 1.0
-    # the pairs' size and family terms at this multiple of --lr: a whole-model run underfits
-    # them (a refit on its frozen outputs adds 5 points, docs/model.md)
+    # the pairs' size and family terms at this multiple of --lr: a refit on a run's frozen
+    # outputs adds 5 points, but 3 and 10 times the lr in the run did not (docs/model.md)
     pair_lr: float = 1.0
     weight_decay: float = 1e-4
     clip: float = 10.0

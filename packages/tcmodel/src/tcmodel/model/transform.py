@@ -39,15 +39,18 @@ def inverse_depth_plane(depth_m: torch.Tensor, valid: torch.Tensor) -> torch.Ten
     )
     design = torch.stack([u[keep], v[keep], torch.ones_like(u[keep])], -1)
     z = z[keep]
-    coef = None
-    near = torch.ones_like(z, dtype=torch.bool)
-    for band in (None, *PLANE_BANDS):
-        if coef is not None:
-            plane = 1.0 / (design @ coef).clamp(min=1e-6)
-            near = (z - plane).abs() < band
+
+    def fit(rows: Tensor) -> Tensor:
+        return torch.linalg.lstsq(design[rows], (1.0 / z[rows])[:, None]).solution[:, 0]
+
+    if len(z) < 3:
+        return None
+    coef = fit(torch.ones_like(z, dtype=torch.bool))
+    for band in PLANE_BANDS:
+        near = (z - 1.0 / (design @ coef).clamp(min=1e-6)).abs() < band
         if int(near.sum()) < 3:
             return coef
-        coef = torch.linalg.lstsq(design[near], (1.0 / z[near])[:, None]).solution[:, 0]
+        coef = fit(near)
     return coef
 
 
