@@ -11,7 +11,7 @@ import torch
 from tcgen import GeneratorConfig
 from tcgen.generate import generate_sample
 from tcmodel.config import ConfigError, ModelConfig, model_config
-from tcmodel.data import collate, encode
+from tcmodel.data import collate, encode, zoom, zoom_intrinsics
 from tcmodel.model import TCGRCNN
 from tcmodel.model.table import scene, scenes
 from tcmodel.model.transform import above_table, normalise_depth, prepare_depth
@@ -139,3 +139,23 @@ def test_training_refuses_data_prepared_for_another_input(samples, tmp_path):
     args = TrainArgs(shards=None, out=tmp_path, preset="tiny", steps=1, progress=False)
     with pytest.raises(TrainError, match=r"holes_on_table is False, the model.s .* True"):
         train(args, dataset=ds)
+
+
+def test_a_zoom_out_pads_on_the_fitted_table():
+    """`--augment`'s zoom out leaves a border with no image: for a model reading heights above
+    the table it is padded on the table plane (of the zoomed image, under its zoomed K), so the
+    border reads as bare table (where the plane is not beyond the prepared depth's far clip, as
+    the far table is not in any image); at the median's level, as before, centimetres off."""
+    image, _, table = prepare_depth(tilted_table(), SIZE, 0.05, holes_on_table=True)
+    k = zoom_intrinsics(K, 0.8, SIZE)
+    on_table = zoom(image, 0.8, (table, 0.05))
+    border = on_table[0] > -4.0
+    border[30:210, 40:280] = False  # the zoomed image covers the middle 0.8 each way
+    assert int(border.sum()) > 10_000
+
+    def border_heights(zoomed: torch.Tensor) -> torch.Tensor:
+        seen = scene(zoomed[None], k[None], torch.tensor([table]), 0.05)
+        return (above_table(seen, zoomed[None], 0.05)[0, 0] * 0.05)[border]
+
+    assert float(border_heights(on_table).abs().max()) < 2e-3
+    assert float(border_heights(zoom(image, 0.8)).abs().max()) > 0.02

@@ -25,7 +25,14 @@ from torch.utils.data import IterableDataset, get_worker_info
 from .config import FAMILY_NAMES
 from .model.families import UNKNOWN
 from .model.table import Views
-from .model.transform import prepare_depth, scale_boxes, scale_intrinsics, scale_points
+from .model.transform import (
+    INPUT_RANGE,
+    fill_holes_on_table,
+    prepare_depth,
+    scale_boxes,
+    scale_intrinsics,
+    scale_points,
+)
 from .symmetry import Symmetry, label_equivalents, tool_turns
 
 
@@ -83,9 +90,14 @@ class Augment:
     zoom: float = 0.1  # scale drawn from [1 - zoom, 1 + zoom]
 
     def __call__(
-        self, x: torch.Tensor, rng: np.random.Generator, depth_scale: float
+        self,
+        x: torch.Tensor,
+        rng: np.random.Generator,
+        depth_scale: float,
+        table: float | None = None,
     ) -> tuple[torch.Tensor, float]:
-        """(1, h, w) image -> (the augmented image, the zoom it was given: 1.0 for none)."""
+        """(1, h, w) prepared image -> (the augmented image, the zoom it was given: 1.0 for none).
+        `table` as in `zoom`."""
         if self.noise > 0:
             noise = torch.from_numpy(
                 rng.normal(0, self.noise / depth_scale, x.shape).astype(np.float32)
@@ -94,7 +106,7 @@ class Augment:
         s = 1.0
         if self.zoom > 0:
             s = float(rng.uniform(1 - self.zoom, 1 + self.zoom))
-            x = zoom(x, s)
+            x = zoom(x, s, None if table is None else (table, depth_scale))
         return x, s
 
 
@@ -124,14 +136,30 @@ def zoom_intrinsics(K: torch.Tensor, s: float, size: tuple[int, int]) -> torch.T
     return k
 
 
-def zoom(x: torch.Tensor, s: float) -> torch.Tensor:
-    """(1, h, w) zoomed by s about the centre, same size, padded with table level (0)."""
+def zoom(x: torch.Tensor, s: float, table: tuple[float, float] | None = None) -> torch.Tensor:
+    """(1, h, w) prepared image zoomed by s about the centre, same size. A zoom out's border is
+    padded at the median's level (0), or given `table` = (the image's median depth in metres,
+    depth_scale) on the table plane fitted to the zoomed image (`fill_holes_on_table`), as holes
+    are for a model whose trunk reads heights above that plane: at the median's level the
+    border of a tilted table's image would read as a step of centimetres there."""
     _, h, w = x.shape
     theta = torch.tensor([[[1 / s, 0, 0], [0, 1 / s, 0]]], dtype=x.dtype)
     grid = F.affine_grid(theta, [1, 1, h, w], align_corners=False)
-    return F.grid_sample(x[None], grid, mode="bilinear", padding_mode="zeros", align_corners=False)[
-        0
-    ]
+
+    def sample(image: torch.Tensor) -> torch.Tensor:
+        return F.grid_sample(
+            image[None], grid, mode="bilinear", padding_mode="zeros", align_corners=False
+        )[0]
+
+    out = sample(x)
+    if table is None or s >= 1:
+        return out
+    median, depth_scale = table
+    inside = sample(torch.ones_like(x))[0] > 1 - 1e-4  # not blended with the padding
+    depth = median - out[0] * depth_scale
+    filled = fill_holes_on_table(depth, inside & (depth > 0))
+    heights = ((median - filled) / depth_scale).clamp(*INPUT_RANGE)
+    return torch.where(inside, out[0], heights)[None]
 
 
 def encode(
@@ -231,8 +259,10 @@ def encode(
     }
     if augment is not None:  # each image's labels follow that image's own zoom
         size = (int(tool.shape[-1]), int(tool.shape[-2]))
-        tool, s_tool = augment(tool, rng, depth_scale)
-        parts_image, s_parts = augment(parts_image, rng, depth_scale)
+        tool, s_tool = augment(tool, rng, depth_scale, tool_table if holes_on_table else None)
+        parts_image, s_parts = augment(
+            parts_image, rng, depth_scale, parts_table if holes_on_table else None
+        )
         target["tool_box"] = zoom_boxes(target["tool_box"], s_tool, size)
         target["part_boxes"] = zoom_boxes(target["part_boxes"], s_parts, size)
         target["attach_uv"] = zoom_points(target["attach_uv"], s_parts, size)
