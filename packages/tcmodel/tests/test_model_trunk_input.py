@@ -107,7 +107,10 @@ def test_the_trunk_reads_heights_above_the_table(samples):
     fed = trunk_input_of(TCGRCNN(cfg), batch)
     tool, parts = scenes(batch.tool, batch.parts, batch.views, cfg.depth_scale)
     expected = torch.cat(
-        [above_table(tool, batch.tool, cfg.depth_scale), above_table(parts, batch.parts, 0.05)]
+        [
+            above_table(seen, images, cfg.depth_scale)
+            for seen, images in ((tool, batch.tool), (parts, batch.parts))
+        ]
     )
     torch.testing.assert_close(fed, expected)
     assert not torch.allclose(fed, torch.cat([batch.tool, batch.parts]), atol=1e-2)
