@@ -83,11 +83,11 @@ def test_tiny_overfits_16_generated_samples(generated_samples, tmp_path):
     """The same on 16 of tcgen's scenes (real part shapes, kinect noise), scored once, at the
     end. The issue asks for ATS >= 0.9 within 90 s of one core. What is slow to learn is the
     detector (the pair fits in 160 steps), so its heads train at 5 times the lr and its losses
-    count 3 times in the trunk: 180 steps fit seeds 0, 1 and 2 (1.0, 0.94, 1.0 with the trunk
-    reading heights above the table; 96-115 s beside a training run on the other core, 100 s on
-    a quiet machine), where 350 steps without took 142-190 s and 200 fitted one seed of three
-    (docs/model.md, "The detector's heads at a higher lr"); the time is printed, not asserted,
-    as it depends on the load."""
+    count 3 times in the trunk: 180 steps fit seeds 0, 1 and 2 (1.0, 1.0, 0.94 with the trunk
+    reading heights above the table and the tiny preset's table-frame branch 16 wide; 80-84 s
+    beside a training run on the other core), where 350 steps without took 142-190 s and 200
+    fitted one seed of three (docs/model.md, "The detector's heads at a higher lr"); the time
+    is printed, not asserted, as it depends on the load."""
     summary, elapsed = overfit(
         generated_samples,
         tmp_path,
