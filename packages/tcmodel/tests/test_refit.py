@@ -28,7 +28,7 @@ def test_refit_saves_the_model_it_scored(trained_ckpt, shard_dir, val_dir, tmp_p
         epochs=3,
     )
     assert summary["train_samples"] == 24 and summary["val_samples"] == 6
-    assert len(summary["val_ats_by_epoch"]) == 3
+    assert len(summary["val_ats_by_epoch"]) == len(summary["val_ats_t0.9_by_epoch"]) == 3
     assert summary["val_ats"] >= summary["start_val_ats"]
     refitted = evaluate(load(tmp_path / "refit.pt"), iter_samples(val_dir), gt_boxes=True)
     assert refitted["ats"] == pytest.approx(summary["val_ats"])

@@ -216,6 +216,7 @@ def fit(
     history: dict[str, Any] = {
         "start_val_ats": best if start is not None else None,
         "val_ats_by_epoch": [],
+        f"val_ats_t{CONFIDENT}_by_epoch": [],
         "best_epoch": 0,
     }
     opt = torch.optim.AdamW(terms.parameters(), lr=lr, weight_decay=1e-4)
@@ -231,6 +232,7 @@ def fit(
             opt.step()
         v = ats(terms, val)
         history["val_ats_by_epoch"].append(v)
+        history[f"val_ats_t{CONFIDENT}_by_epoch"].append(ats(terms, val, CONFIDENT))
         if v > best:
             best, best_state, history["best_epoch"] = v, _copy(terms.state_dict()), epoch + 1
     if best_state is None:
