@@ -1,0 +1,134 @@
+"""`tcmodel refit`'s record kept on disk, so that fits of the pairs' size and family terms on
+more samples, or with other settings, can be measured without recording the model again:
+
+    .venv/bin/python bench/pairs/refit_record.py record --ckpt RUN/last.pt \
+        --shards data/train --samples 10000 --out train_a.pt
+    .venv/bin/python bench/pairs/refit_record.py fit --ckpt RUN/last.pt \
+        --train train_a.pt train_b.pt [--samples N] --val val_fit.pt [--epochs 50] \
+        [--seeds 0 1 2] [--batch 32] [--lr 1e-3] [--save refit.pt]
+
+`fit` prints each seed's validation ATS (labels' boxes) by epoch and the best, as `tcmodel
+refit` keeps it, and with several seeds the ATS of their mean logit (an ensemble of the fits);
+`--save` writes the model with the first seed's terms, as `tcmodel refit --out` does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import torch
+from tcmodel.checkpoint import read_checkpoint, save_with_record
+from tcmodel.evaluate import iter_samples
+from tcmodel.refit import CONFIDENT, Record, Terms, ats, fit, record, with_both_terms
+from torch import Tensor, nn
+
+FIELDS = [f.name for f in dataclasses.fields(Record) if f.init]
+
+
+def save_record(r: Record, path: Path) -> None:
+    torch.save({k: getattr(r, k) for k in FIELDS}, path)
+
+
+def load_record(path: Path) -> Record:
+    return Record(**torch.load(path))
+
+
+def joined(records: list[Record], samples: int | None) -> Record:
+    """The records end to end, cut to their first `samples` samples."""
+    whole = Record(
+        [n for r in records for n in r.counts],
+        *(torch.cat([getattr(r, k) for r in records]) for k in FIELDS[1:]),
+    )
+    if samples is None or samples >= len(whole):
+        return whole
+    return whole.batch(torch.arange(samples))
+
+
+class Mean(nn.Module):
+    """Several fits' terms as one: the mean of their logits."""
+
+    def __init__(self, fits: list[Terms]) -> None:
+        super().__init__()
+        self.fits = nn.ModuleList(fits)
+
+    def forward(self, r: Record) -> Tensor:
+        return torch.stack([f(r) for f in self.fits]).mean(0)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("record")
+    r.add_argument("--ckpt", required=True)
+    r.add_argument("--shards", required=True, nargs="+")
+    r.add_argument("--samples", type=int, default=None)
+    r.add_argument("--out", required=True, type=Path)
+    f = sub.add_parser("fit")
+    f.add_argument("--ckpt", required=True)
+    f.add_argument("--train", required=True, nargs="+", type=Path)
+    f.add_argument("--val", required=True, type=Path)
+    f.add_argument("--samples", type=int, default=None)
+    f.add_argument("--epochs", type=int, default=50)
+    f.add_argument("--seeds", type=int, nargs="+", default=[0])
+    f.add_argument("--batch", type=int, default=32)
+    f.add_argument("--lr", type=float, default=1e-3)
+    f.add_argument("--save", type=Path, default=None)
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    saved = read_checkpoint(a.ckpt)
+    model = with_both_terms(saved)
+    t0 = time.perf_counter()
+    if a.cmd == "record":
+        rec = record(model, iter_samples(a.shards, a.samples), progress=True)
+        save_record(rec, a.out)
+        print(json.dumps({"out": str(a.out), "samples": len(rec), "s": time.perf_counter() - t0}))
+        return
+    train = joined([load_record(t) for t in a.train], a.samples)
+    val = load_record(a.val)
+    fits = []
+    for seed in a.seeds:
+        terms, history = fit(model.cfg, train, val, a.epochs, a.batch, a.lr, seed, progress=True)
+        fits.append(terms)
+        print(
+            json.dumps(
+                {
+                    "train_samples": len(train),
+                    "seed": seed,
+                    "best_epoch": history["best_epoch"],
+                    "val_ats": history["val_ats"],
+                    f"val_ats_t{CONFIDENT}": history[f"val_ats_t{CONFIDENT}"],
+                    "val_ats_by_epoch": [round(v, 4) for v in history["val_ats_by_epoch"]],
+                    "val_ats_t_by_epoch": [
+                        round(v, 4) for v in history[f"val_ats_t{CONFIDENT}_by_epoch"]
+                    ],
+                    "s": round(time.perf_counter() - t0, 1),
+                }
+            ),
+            flush=True,
+        )
+    if len(fits) > 1:
+        mean = Mean(fits)
+        print(
+            json.dumps(
+                {
+                    "ensemble": a.seeds,
+                    "val_ats": ats(mean, val),
+                    f"val_ats_t{CONFIDENT}": ats(mean, val, CONFIDENT),
+                }
+            )
+        )
+    terms = fits[0]
+    if a.save is not None:
+        model.pair_size.load_state_dict(terms.size.state_dict())
+        model.pair_family.load_state_dict(terms.family.state_dict())
+        saved["model_config"] = model.cfg.to_dict()
+        how = f"bench/pairs/refit_record.py fit: {len(train)} training samples, seed {a.seeds[0]}"
+        save_with_record(a.save, saved, model, "pair_terms", how)
+
+
+if __name__ == "__main__":
+    main()
