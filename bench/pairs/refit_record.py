@@ -21,9 +21,18 @@ import time
 from pathlib import Path
 
 import torch
-from tcmodel.checkpoint import read_checkpoint, save_with_record
+from tcmodel.checkpoint import read_checkpoint
 from tcmodel.evaluate import iter_samples
-from tcmodel.refit import CONFIDENT, Record, Terms, ats, fit, record, with_both_terms
+from tcmodel.refit import (
+    CONFIDENT,
+    Record,
+    Terms,
+    ats_above,
+    fit,
+    record,
+    save_with_terms,
+    with_both_terms,
+)
 from torch import Tensor, nn
 
 FIELDS = [f.name for f in dataclasses.fields(Record) if f.init]
@@ -111,23 +120,11 @@ def main() -> None:
             flush=True,
         )
     if len(fits) > 1:
-        mean = Mean(fits)
-        print(
-            json.dumps(
-                {
-                    "ensemble": a.seeds,
-                    "val_ats": ats(mean, val),
-                    f"val_ats_t{CONFIDENT}": ats(mean, val, CONFIDENT),
-                }
-            )
-        )
-    terms = fits[0]
+        v, sure = ats_above(Mean(fits), val, [0.0, CONFIDENT])
+        print(json.dumps({"ensemble": a.seeds, "val_ats": v, f"val_ats_t{CONFIDENT}": sure}))
     if a.save is not None:
-        model.pair_size.load_state_dict(terms.size.state_dict())
-        model.pair_family.load_state_dict(terms.family.state_dict())
-        saved["model_config"] = model.cfg.to_dict()
         how = f"bench/pairs/refit_record.py fit: {len(train)} training samples, seed {a.seeds[0]}"
-        save_with_record(a.save, saved, model, "pair_terms", how)
+        save_with_terms(a.save, saved, model, fits[0], how)
 
 
 if __name__ == "__main__":

@@ -286,7 +286,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # 2 mm cells would see no more than the second look's 6.7 mm
         "table_refine": 0.0,
         # half the table-frame CNNs' width: a quarter of their cost, and still enough for 16
-        # samples (the generated-sample overfit test: 80-84 s instead of 91, docs/model.md)
+        # samples (the generated-sample overfit test: 80-84 s instead of 91-95, docs/model.md)
         "table_width": 16,
     },
 }

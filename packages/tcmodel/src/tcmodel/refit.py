@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -183,15 +183,23 @@ def record(model: TCGRCNN, samples: Iterable[Sample], progress: bool = False) ->
 
 
 @torch.no_grad()
-def ats(terms: nn.Module | None, r: Record, above: float = 0.0) -> float:
-    """Share of the record's samples whose top pair is the target (with a softmax above
-    `above`: ATS-T) under `terms`, or under the model's logits alone (None)."""
+def ats_above(terms: nn.Module | None, r: Record, thresholds: Sequence[float]) -> list[float]:
+    """For each threshold, the share of the record's samples whose top pair is the target with
+    a softmax above it (0: ATS; ATS-T otherwise) under `terms`, or under the model's logits
+    alone (None): one forward for all of them."""
     if terms is not None:
         terms.eval()
     logits = r.base if terms is None else terms(r)
     best = torch.full((len(r),), -math.inf).scatter_reduce(0, r.owner, logits, reduce="amax")
-    top = (logits == best[r.owner]) & (segment_log_softmax(logits, r.owner).exp() > above)
-    return float((top & r.right).sum()) / len(r)
+    right_top = (logits == best[r.owner]) & r.right
+    scores = segment_log_softmax(logits, r.owner).exp()
+    return [float((right_top & (scores > t)).sum()) / len(r) for t in thresholds]
+
+
+def ats(terms: nn.Module | None, r: Record, above: float = 0.0) -> float:
+    """Share of the record's samples whose top pair is the target (with a softmax above
+    `above`: ATS-T) under `terms`, or under the model's logits alone (None)."""
+    return ats_above(terms, r, [above])[0]
 
 
 def fit(
@@ -230,16 +238,15 @@ def fit(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-        v = ats(terms, val)
+        v, sure = ats_above(terms, val, [0.0, CONFIDENT])
         history["val_ats_by_epoch"].append(v)
-        history[f"val_ats_t{CONFIDENT}_by_epoch"].append(ats(terms, val, CONFIDENT))
+        history[f"val_ats_t{CONFIDENT}_by_epoch"].append(sure)
         if v > best:
             best, best_state, history["best_epoch"] = v, _copy(terms.state_dict()), epoch + 1
     if best_state is None:
         raise RefitError("no epochs to fit and no terms of the model's to keep")
     terms.load_state_dict(best_state)
-    history["val_ats"] = ats(terms, val)
-    history[f"val_ats_t{CONFIDENT}"] = ats(terms, val, CONFIDENT)
+    history["val_ats"], history[f"val_ats_t{CONFIDENT}"] = ats_above(terms, val, [0.0, CONFIDENT])
     return terms, history
 
 
@@ -266,8 +273,6 @@ def refit(
     if saved["config"].pair_size and saved["config"].pair_family:  # the run's own, to beat
         own = Terms(model.pair_size, model.pair_family)
     terms, history = fit(cfg, train, val, epochs=epochs, seed=seed, start=own, progress=progress)
-    model.pair_size.load_state_dict(terms.size.state_dict())
-    model.pair_family.load_state_dict(terms.family.state_dict())
     summary = {
         "ckpt": str(ckpt),
         "train_samples": len(train),
@@ -283,9 +288,20 @@ def refit(
         f"{len(val)} validation samples kept (epoch {history['best_epoch']}, ATS "
         f"{history['val_ats']:.3f})"
     )
-    saved["model_config"] = cfg.to_dict()  # with both terms
-    save_with_record(out, saved, model, "pair_terms", how)
+    save_with_terms(out, saved, model, terms, how)
     return summary
+
+
+def save_with_terms(
+    out: str | Path, saved: dict[str, Any], model: TCGRCNN, terms: Terms, how: str
+) -> None:
+    """`model` (`with_both_terms` of the checkpoint read as `saved`) with the fitted `terms`
+    put in, saved to `out` with the checkpoint's training record and `how` they were fitted."""
+    assert model.pair_size is not None and model.pair_family is not None
+    model.pair_size.load_state_dict(terms.size.state_dict())
+    model.pair_family.load_state_dict(terms.family.state_dict())
+    saved["model_config"] = model.cfg.to_dict()  # with both terms
+    save_with_record(out, saved, model, "pair_terms", how)
 
 
 def _bar(items: Iterable[Any], progress: bool, what: str) -> Iterator[Any]:
