@@ -51,6 +51,23 @@ def test_the_fit_learns_its_record(trained_ckpt, generated_samples):
     assert history["val_ats"] >= 0.9 > ats(None, r)
 
 
+def test_a_batched_record_is_the_record_of_one_sample_at_a_time(trained_ckpt, generated_samples):
+    """Samples with 3 to 6 parts, recorded 5 a forward (the last forward one), give what one a
+    forward gives: the batch lists its samples' pairs and objects end to end, as the record does."""
+    model = with_both_terms(read_checkpoint(trained_ckpt))
+    alone, batched = (
+        record(model, generated_samples, batch=1),
+        record(model, generated_samples, batch=5),
+    )
+    assert len({len(s.parts) for s in generated_samples}) > 1  # unequal samples share a forward
+    assert batched.counts == alone.counts and torch.equal(batched.right, alone.right)
+    assert torch.equal(batched.part_family, alone.part_family)
+    for name in ("base", "part_emb", "part_size", "tool_emb", "tool_size"):
+        torch.testing.assert_close(
+            getattr(batched, name), getattr(alone, name), atol=1e-4, rtol=1e-4
+        )
+
+
 def test_a_model_without_the_terms_gets_them(shard_dir, val_dir, tmp_path):
     """A run trained without the two terms is refitted with new ones (its other weights kept);
     there are no terms of its own to keep."""

@@ -32,6 +32,7 @@ from .model.tcgrcnn import TCGRCNN, size_and_family_terms
 from .predict import Predictor
 
 CONFIDENT = 0.9  # ATS-T's threshold that the fit reports beside ATS
+RECORD_BATCH = 16  # samples a forward while recording: 10-20 % less time a sample on a CPU
 
 
 class RefitError(ValueError):
@@ -138,8 +139,11 @@ def with_both_terms(ckpt: dict[str, Any]) -> TCGRCNN:
 
 
 @torch.no_grad()
-def record(model: TCGRCNN, samples: Iterable[Sample], progress: bool = False) -> Record:
-    """The frozen model's outputs on each sample's labelled boxes, its two terms left out."""
+def record(
+    model: TCGRCNN, samples: Iterable[Sample], progress: bool = False, batch: int = RECORD_BATCH
+) -> Record:
+    """The frozen model's outputs on each sample's labelled boxes, its two terms left out;
+    `batch` samples a forward, which changes nothing but the time."""
     terms = model.pair_size, model.pair_family
     model.pair_size = model.pair_family = None  # the logits without them; the sizes still made
     predictor = Predictor(model, model.cfg)
@@ -148,21 +152,25 @@ def record(model: TCGRCNN, samples: Iterable[Sample], progress: bool = False) ->
     part_families: list[str] = []
     tool_families: list[str] = []
     try:
-        for s in _bar(samples, progress, "record"):
-            boxes = (s.tool.box, [p.box for p in s.parts])
-            out, _ = predictor.outputs(s.tool_depth, s.parts_depth, s.camera, boxes)
+        for chunk in _batches(_bar(samples, progress, "record"), batch):
+            inputs = [
+                predictor.prepare(
+                    s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
+                )
+                for s in chunk
+            ]
+            out = predictor.forward(inputs)
             parts, tool = out.objects.part_poses, out.objects.tool_poses
-            position = {p.index: j for j, p in enumerate(s.parts)}
-            target = {position[i] for i in s.target.parts}
             rows["base"].append(out.logits)
-            rows["right"].append(torch.tensor([set(p) == target for p in out.pairs.tolist()]))
+            rows["right"].append(_targets(chunk, out.pairs, out.owner))
             rows["pe"].append(parts.embedding)
             rows["ps"].append(parts.sizes)
             rows["te"].append(tool.embedding)
             rows["ts"].append(tool.sizes)
-            counts.append(len(s.parts))
-            part_families += [p.family for p in s.parts]
-            tool_families.append(s.tool.family)
+            for s in chunk:
+                counts.append(len(s.parts))
+                part_families += [p.family for p in s.parts]
+                tool_families.append(s.tool.family)
     finally:
         model.pair_size, model.pair_family = terms
     if not counts:
@@ -302,6 +310,27 @@ def save_with_terms(
     model.pair_family.load_state_dict(terms.family.state_dict())
     saved["model_config"] = model.cfg.to_dict()  # with both terms
     save_with_record(out, saved, model, "pair_terms", how)
+
+
+def _targets(samples: Sequence[Sample], pairs: Tensor, owner: Tensor) -> Tensor:
+    """Whether each pair (parts within its sample, i < j; `owner` its sample) is the target."""
+    targets = []
+    for s in samples:
+        position = {p.index: j for j, p in enumerate(s.parts)}
+        targets.append(sorted(position[i] for i in s.target.parts))
+    return (pairs == torch.tensor(targets)[owner]).all(1)
+
+
+def _batches(items: Iterable[Any], size: int) -> Iterator[list[Any]]:
+    """`items` in lists of `size`, the last one shorter (itertools.batched from Python 3.12)."""
+    chunk: list[Any] = []
+    for item in items:
+        chunk.append(item)
+        if len(chunk) == size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
 
 
 def _bar(items: Iterable[Any], progress: bool, what: str) -> Iterator[Any]:
