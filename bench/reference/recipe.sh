@@ -103,7 +103,7 @@ refit)
     for v in $VARIANTS; do
         OMP_NUM_THREADS=1 "$BIN/tcmodel" refit --ckpt "$REF/$v/last.pt" \
             --shards "$REF/data/train" --val "$REF/data/val_fit" --out "$REF/$v/refit.pt" \
-            --samples "${REFIT_N:-5000}" --epochs "${REFIT_EPOCHS:-50}" --no-progress
+            --samples "${REFIT_N:-10000}" --epochs "${REFIT_EPOCHS:-35}" --no-progress
     done
     ;;
 ship)

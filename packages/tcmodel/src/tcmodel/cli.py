@@ -12,7 +12,15 @@ import sys
 from pathlib import Path
 
 from .arguments import OutputError, check_writable, device_name, device_or_auto, positive_int
-from .config import GEOMETRIES, PRESETS, TRUNK_INPUTS, VARIANTS, ConfigError
+from .config import (
+    GEOMETRIES,
+    PRESETS,
+    REFIT_EPOCHS,
+    REFIT_SAMPLES,
+    TRUNK_INPUTS,
+    VARIANTS,
+    ConfigError,
+)
 
 
 def model_overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -224,12 +232,20 @@ def _add_refit(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--val", required=True, nargs="+", help="validation shards it stops on")
     p.add_argument("--out", required=True, type=Path, help="the refitted model's checkpoint")
     p.add_argument(
-        "--samples", type=positive_int, default=5000, help="training samples recorded (5000)"
+        "--samples",
+        type=positive_int,
+        default=REFIT_SAMPLES,
+        help=f"training samples recorded ({REFIT_SAMPLES})",
     )
     p.add_argument(
         "--val-samples", type=positive_int, default=2000, help="validation samples (2000)"
     )
-    p.add_argument("--epochs", type=positive_int, default=50, help="epochs of the fit (50)")
+    p.add_argument(
+        "--epochs",
+        type=positive_int,
+        default=REFIT_EPOCHS,
+        help=f"epochs of the fit ({REFIT_EPOCHS})",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.set_defaults(func=_refit)

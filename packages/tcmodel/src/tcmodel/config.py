@@ -27,6 +27,10 @@ PAPER_NAMES = {
 # where rotations and attach points come from (docs/model.md): a CNN on top-down height maps in
 # the table frame, a CNN on image-plane depth crops, or the paper's linear heads
 GEOMETRIES = ("table", "crop", "heads")
+# `tcmodel refit`'s recipe: on 10,000 training samples the terms choose 2 points better on
+# validation than on 5,000, their best epochs 19 to 30 (docs/model.md, "More samples for the refit")
+REFIT_SAMPLES = 10_000
+REFIT_EPOCHS = 35
 TRUNK_INPUTS = ("table", "median")
 REFERENCE_WIDTH = 640  # the paper's SR sides and anchor sizes are given at 640x480
 FPN_LEVELS = 3  # the trunk's layer1..3

@@ -24,7 +24,7 @@ from tcgen import Sample
 from torch import Tensor, nn
 
 from .checkpoint import CheckpointError, build_model, read_checkpoint, save_with_record
-from .config import ModelConfig
+from .config import REFIT_EPOCHS, ModelConfig
 from .data import family_index
 from .model.families import family_loss
 from .model.pairs import enumerate_pairs, segment_log_softmax
@@ -214,7 +214,7 @@ def fit(
     cfg: ModelConfig,
     train: Record,
     val: Record,
-    epochs: int = 50,
+    epochs: int = REFIT_EPOCHS,
     batch: int = 32,
     lr: float = 1e-3,
     seed: int = 0,
@@ -267,7 +267,7 @@ def refit(
     train_samples: Iterable[Sample],
     val_samples: Iterable[Sample],
     out: str | Path,
-    epochs: int = 50,
+    epochs: int = REFIT_EPOCHS,
     seed: int = 0,
     progress: bool = False,
 ) -> dict[str, Any]:
