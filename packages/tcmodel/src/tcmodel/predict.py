@@ -199,6 +199,8 @@ class Predictor:
         """One forward of several prepared samples, their outputs listed sample after sample
         (`TCOutput`): on a CPU a batch of 4 to 16 costs 10-20 % less a sample than one at a time.
         The samples all have a camera or none has, and boxes all or none."""
+        if not inputs:
+            raise ValueError("a forward needs at least one prepared sample")
         with_camera = {x.K is not None for x in inputs}
         with_boxes = {x.boxes is not None for x in inputs}
         if len(with_camera) != 1 or len(with_boxes) != 1:
