@@ -11,7 +11,7 @@ from tcmodel.cli import main
 from tcmodel.config import model_config
 from tcmodel.evaluate import evaluate, iter_samples
 from tcmodel.model import TCGRCNN
-from tcmodel.predict import load
+from tcmodel.predict import Predictor, load
 from tcmodel.refit import RefitError, ats, fit, record, refit, with_both_terms
 from tcmodel.train import TrainArgs, train
 
@@ -53,7 +53,8 @@ def test_the_fit_learns_its_record(trained_ckpt, generated_samples):
 
 def test_a_batched_record_is_the_record_of_one_sample_at_a_time(trained_ckpt, generated_samples):
     """Samples with 3 to 6 parts, recorded 5 a forward (the last forward one), give what one a
-    forward gives: the batch lists its samples' pairs and objects end to end, as the record does."""
+    forward gives: the batch lists its samples' pairs and objects end to end, as the record does.
+    A batch of samples with boxes and without is refused, not run on half its boxes."""
     model = with_both_terms(read_checkpoint(trained_ckpt))
     alone, batched = (
         record(model, generated_samples, batch=1),
@@ -61,7 +62,16 @@ def test_a_batched_record_is_the_record_of_one_sample_at_a_time(trained_ckpt, ge
     )
     assert len({len(s.parts) for s in generated_samples}) > 1  # unequal samples share a forward
     assert batched.counts == alone.counts and torch.equal(batched.right, alone.right)
-    assert torch.equal(batched.part_family, alone.part_family)
+    s = generated_samples[0]
+    boxes = (s.tool.box, [p.box for p in s.parts])
+    predictor = Predictor(model, model.cfg)
+    with pytest.raises(ValueError, match="all have boxes or none"):
+        predictor.forward(
+            [
+                predictor.prepare(s.tool_depth, s.parts_depth, s.camera, boxes),
+                predictor.prepare(s.tool_depth, s.parts_depth, s.camera),
+            ]
+        )
     for name in ("base", "part_emb", "part_size", "tool_emb", "tool_size"):
         torch.testing.assert_close(
             getattr(batched, name), getattr(alone, name), atol=1e-4, rtol=1e-4

@@ -122,7 +122,7 @@ class ModelInput:
     and the given boxes (tool (1, 4), parts (n, 4), input pixels) if any."""
 
     tool: torch.Tensor  # (1, h, w)
-    parts: torch.Tensor
+    parts: torch.Tensor  # (1, h, w)
     scale: tuple[float, float]
     K: torch.Tensor | None
     tables: tuple[float, float]
@@ -204,7 +204,9 @@ class Predictor:
         with_camera = {x.K is not None for x in inputs}
         with_boxes = {x.boxes is not None for x in inputs}
         if len(with_camera) != 1 or len(with_boxes) != 1:
-            raise ValueError("a batch's samples all have a camera and boxes, or none has")
+            raise ValueError(
+                "a batch's samples all have a camera or none has, and all have boxes or none has"
+            )
         device = self.device
         views = None
         if inputs[0].K is not None:

@@ -2,7 +2,7 @@
 
 A whole-model run trains the two terms from its first step, while the shape vectors and sizes
 they read are still changing, and stops before they have learned what its samples hold. With
-the rest of the model frozen, its outputs on the labels' boxes of a few thousand training samples
+the rest of the model frozen, its outputs on the labels' boxes of thousands of training samples
 are recorded once (the fitness head's logit of every pair, and every object's shape vector,
 sizes and family), and the two terms are fitted anew on that record, an epoch a few seconds,
 early-stopped on validation samples: on a 6,000-step TC-GRCNN(SR) they chose the right pair on
@@ -143,7 +143,9 @@ def record(
     model: TCGRCNN, samples: Iterable[Sample], progress: bool = False, batch: int = RECORD_BATCH
 ) -> Record:
     """The frozen model's outputs on each sample's labelled boxes, its two terms left out;
-    `batch` samples a forward, which changes nothing but the time."""
+    `batch` samples a forward, which changes the outputs only by float rounding."""
+    if batch < 1:
+        raise ValueError(f"a record runs at least one sample a forward; got batch={batch}")
     terms = model.pair_size, model.pair_family
     model.pair_size = model.pair_family = None  # the logits without them; the sizes still made
     predictor = Predictor(model, model.cfg)
