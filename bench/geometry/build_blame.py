@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 from tcgen.shards import ShardReader
 from tcmodel.metrics import Prediction as ModelPrediction
 from tcmodel.metrics import nearest_label
-from tcmodel.predict import load, to_native
+from tcmodel.predict import labelled_boxes, load, to_native
 from tcmodel.symmetry import METRIC_AXIS_STEPS, Symmetry
 from tcrobot.perception import PerceptionError
 from tcrobot.plan import make_plan
@@ -166,7 +166,7 @@ def main() -> None:
         reader = readers.setdefault(shard, ShardReader(shard))
         sample = reader[k]
         scene = rebuilt_scene(reader, sample)
-        boxes = (sample.tool.box, [p.box for p in sample.parts])
+        boxes = labelled_boxes(sample)
         out, scale = predictor.outputs(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
         model = target_geometry(to_native(out.sample(0), scale), sample)
         q_label, uv_label, xyz_label, rot = nearest_equivalent(sample, model[0])

@@ -22,7 +22,7 @@ from tcmodel.model.geometry import CropNet
 from tcmodel.model.poses import CLASSES, ENDS, axis_angle, compose, yaw_of
 from tcmodel.model.table import top_down
 from tcmodel.model.table_geometry import TableGeometry
-from tcmodel.predict import load
+from tcmodel.predict import labelled_boxes, load
 from tcmodel.symmetry import label_equivalents
 from tcrobot.perception import PerceptionError, perceive
 from tcrobot.prediction import oracle
@@ -91,9 +91,7 @@ def cache(a: argparse.Namespace) -> None:
     for n, (shard, k) in enumerate(tasks_of(a.shards, a.limit)):
         s = readers.setdefault(shard, ShardReader(shard))[k]
         with torch.no_grad():
-            predictor.outputs(
-                s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
-            )
+            predictor.outputs(s.tool_depth, s.parts_depth, s.camera, labelled_boxes(s))
             maps, points, logp, _ = both_ends(branch, seen)
         position = {p.index: j for j, p in enumerate(s.parts)}
         for m, (_, _, xyz) in enumerate(label_equivalents(s, s.target)):
@@ -198,9 +196,7 @@ def builds(a: argparse.Namespace) -> None:
         reader = readers.setdefault(shard, ShardReader(shard))
         s = reader[k]
         with torch.no_grad():
-            out, _ = predictor.outputs(
-                s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
-            )
+            out, _ = predictor.outputs(s.tool_depth, s.parts_depth, s.camera, labelled_boxes(s))
             maps, _, logp, face = both_ends(branch, seen)
             x = torch.tensor(maps.astype(np.float32))[:, :, None]
             x = torch.cat([x, (x > branch.levels.view(1, 1, -1, 1, 1)).float()], 2)

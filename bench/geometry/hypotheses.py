@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from tcgen.camera import depth_m
 from tcgen.shards import ShardReader
 from tcmodel.model.poses import ENDS, axis_angle, compose, yaw_of
-from tcmodel.predict import load
+from tcmodel.predict import labelled_boxes, load
 from tcrobot.perception import PerceptionError, perceive
 from tcrobot.plan import make_plan, seen_volume
 from tcrobot.prediction import Prediction, PredictionError, oracle
@@ -43,7 +43,7 @@ LEVELS = (0.004, 0.012, 0.025, 0.045)  # m above the table
 
 def branch_outputs(predictor, sample):
     """The model on the labels' boxes: the parts' `Poses` and the tool's rotation (3, 3)."""
-    boxes = (sample.tool.box, [p.box for p in sample.parts])
+    boxes = labelled_boxes(sample)
     out, _ = predictor.outputs(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
     return out.objects.part_poses, out.objects.tool_rotations[0].double().numpy()
 

@@ -11,6 +11,7 @@ from typing import Any
 
 import torch
 from tcgen.shards import ShardReader
+from tcmodel.predict import labelled_boxes
 from tcrobot.trials import tasks_of
 
 
@@ -42,9 +43,7 @@ def on_labels_boxes(
     for n, (shard, k) in enumerate(tasks_of(shards, limit)):
         s = readers.setdefault(shard, ShardReader(shard))[k]
         with torch.no_grad():
-            out, _ = predictor.outputs(
-                s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
-            )
+            out, _ = predictor.outputs(s.tool_depth, s.parts_depth, s.camera, labelled_boxes(s))
         position = {p.index: j for j, p in enumerate(s.parts)}
         yield n, s, out, [position[i] for i in s.target.parts]
         if (n + 1) % 100 == 0:

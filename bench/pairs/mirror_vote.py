@@ -21,6 +21,7 @@ import torch
 from tcgen import Camera, Sample
 from tcmodel.evaluate import iter_samples
 from tcmodel.predict import Predictor, load
+from tcmodel.refit import is_target
 
 CONFIDENT = 0.9
 
@@ -42,20 +43,16 @@ def both_views(predictor: Predictor, s: Sample) -> tuple[np.ndarray, np.ndarray,
     w = s.camera.width
     mirror = (mirrored_box(s.tool.box, w), [mirrored_box(p.box, w) for p in s.parts])
     inputs = [
-        predictor.prepare(
-            s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
-        ),
+        predictor.prepare_sample(s, gt_boxes=True),
         predictor.prepare(
             s.tool_depth[:, ::-1], s.parts_depth[:, ::-1], mirrored_camera(s.camera), mirror
         ),
     ]
     out = predictor.forward(inputs)
-    position = {p.index: j for j, p in enumerate(s.parts)}
-    target = sorted(position[i] for i in s.target.parts)
-    first = (out.owner == 0).numpy()
-    right = (out.pairs[out.owner == 0] == torch.tensor(target)).all(1).numpy()
+    first = out.owner == 0
+    right = is_target([s], out.pairs[first], out.owner[first]).numpy()
     logits = out.logits.numpy()
-    return logits[first], logits[~first], right
+    return logits[first.numpy()], logits[~first.numpy()], right
 
 
 def scores(rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]], which: str) -> dict[str, float]:

@@ -115,6 +115,12 @@ def as_camera(camera: Camera | dict | None) -> Camera | None:
     return camera
 
 
+def labelled_boxes(sample: Sample) -> tuple[list[int], list[list[int]]]:
+    """A sample's labelled boxes as `Predictor.predict` takes them: the tool's, and the parts' in
+    the labels' order (so the pairs index the labels' parts)."""
+    return sample.tool.box, [p.box for p in sample.parts]
+
+
 @dataclass
 class ModelInput:
     """One sample made into the model's input: its two depth maps at the input size, (sx, sy)
@@ -194,6 +200,11 @@ class Predictor:
             given = scale_boxes(tool_box, *scale), scale_boxes(part_boxes, *scale)
         return ModelInput(tool, parts, scale, K, (tool_table, parts_table), given)
 
+    def prepare_sample(self, sample: Sample, gt_boxes: bool = False) -> ModelInput:
+        """`prepare` of one sample; `gt_boxes` with its labelled boxes, as `predict_sample`."""
+        boxes = labelled_boxes(sample) if gt_boxes else None
+        return self.prepare(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
+
     @torch.inference_mode()
     def forward(self, inputs: Sequence[ModelInput]) -> TCOutput:
         """One forward of several prepared samples, their outputs listed sample after sample
@@ -225,7 +236,7 @@ class Predictor:
 
     def predict_sample(self, sample: Sample, gt_boxes: bool = False) -> Result:
         """The prediction on one sample; `gt_boxes` on its labelled boxes, not detected ones."""
-        boxes = (sample.tool.box, [p.box for p in sample.parts]) if gt_boxes else None
+        boxes = labelled_boxes(sample) if gt_boxes else None
         return self.predict(sample.tool_depth, sample.parts_depth, sample.camera, boxes)
 
 

@@ -155,16 +155,10 @@ def record(
     tool_families: list[str] = []
     try:
         for chunk in _batches(_bar(samples, progress, "record"), batch):
-            inputs = [
-                predictor.prepare(
-                    s.tool_depth, s.parts_depth, s.camera, (s.tool.box, [p.box for p in s.parts])
-                )
-                for s in chunk
-            ]
-            out = predictor.forward(inputs)
+            out = predictor.forward([predictor.prepare_sample(s, gt_boxes=True) for s in chunk])
             parts, tool = out.objects.part_poses, out.objects.tool_poses
             rows["base"].append(out.logits)
-            rows["right"].append(_targets(chunk, out.pairs, out.owner))
+            rows["right"].append(is_target(chunk, out.pairs, out.owner))
             rows["pe"].append(parts.embedding)
             rows["ps"].append(parts.sizes)
             rows["te"].append(tool.embedding)
@@ -314,7 +308,7 @@ def save_with_terms(
     save_with_record(out, saved, model, "pair_terms", how)
 
 
-def _targets(samples: Sequence[Sample], pairs: Tensor, owner: Tensor) -> Tensor:
+def is_target(samples: Sequence[Sample], pairs: Tensor, owner: Tensor) -> Tensor:
     """Whether each pair (parts within its sample, i < j; `owner` its sample) is the target."""
     targets = []
     for s in samples:
