@@ -2,13 +2,16 @@
 more samples, or with other settings, can be measured without recording the model again:
 
     .venv/bin/python bench/pairs/refit_record.py record --ckpt RUN/last.pt \
-        --shards data/train --samples 10000 --out train_a.pt
+        --shards data/train --samples 10000 --out train_a.pt [--ends]
     .venv/bin/python bench/pairs/refit_record.py fit --ckpt RUN/last.pt \
-        --train train_a.pt train_b.pt [--samples N] --val val_fit.pt [--epochs 50] \
-        [--seeds 0 1 2] [--batch 32] [--lr 1e-3] [--save refit.pt]
+        --train train_a.pt train_b.pt [--samples N] --val val_fit.pt [--epochs 35] \
+        [--seeds 0 1 2] [--batch 32] [--lr 1e-3] [--save refit.pt] [--no-ends]
 
-`fit` prints each seed's validation ATS (labels' boxes) by epoch and the best, as `tcmodel
-refit` keeps it, and with several seeds the ATS of their mean logit (an ensemble of the fits);
+`record --ends` records the parts' end sizes beside their sizes (`ModelConfig.pair_ends`), and
+`fit` fits terms that read them on such a record, or without them with `--no-ends` (without
+the ends' slants alone with `--no-slant`), so that they are measured on one record. `fit`
+prints each seed's validation ATS (labels' boxes) by epoch and the best, as `tcmodel refit`
+keeps it, and with several seeds the ATS of their mean logit (an ensemble of the fits);
 `--save` writes the model with the first seed's terms, as `tcmodel refit --out` does.
 """
 
@@ -22,7 +25,9 @@ from pathlib import Path
 
 import torch
 from tcmodel.checkpoint import read_checkpoint
+from tcmodel.config import REFIT_EPOCHS
 from tcmodel.evaluate import iter_samples
+from tcmodel.model.sizes import END_NUMBERS, SIZE_DIM
 from tcmodel.refit import (
     CONFIDENT,
     Record,
@@ -44,6 +49,21 @@ def save_record(r: Record, path: Path) -> None:
 
 def load_record(path: Path) -> Record:
     return Record(**torch.load(path))
+
+
+def without_ends(r: Record) -> Record:
+    """The record with only the sizes a model without `pair_ends` reads."""
+    return dataclasses.replace(
+        r, part_size=r.part_size[:, :SIZE_DIM], tool_size=r.tool_size[:, :SIZE_DIM]
+    )
+
+
+def without_slants(r: Record) -> Record:
+    """The record with its parts' end slants zeroed (no input for the terms that read them)."""
+    slants = list(range(SIZE_DIM + END_NUMBERS - 1, r.part_size.shape[1], END_NUMBERS))
+    part_size = r.part_size.clone()
+    part_size[:, slants] = 0.0
+    return dataclasses.replace(r, part_size=part_size)
 
 
 def joined(records: list[Record], samples: int | None) -> Record:
@@ -76,28 +96,37 @@ def main() -> None:
     r.add_argument("--shards", required=True, nargs="+")
     r.add_argument("--samples", type=int, default=None)
     r.add_argument("--out", required=True, type=Path)
+    r.add_argument("--ends", action="store_true", help="record the parts' end sizes too")
     f = sub.add_parser("fit")
     f.add_argument("--ckpt", required=True)
     f.add_argument("--train", required=True, nargs="+", type=Path)
     f.add_argument("--val", required=True, type=Path)
     f.add_argument("--samples", type=int, default=None)
-    f.add_argument("--epochs", type=int, default=50)
+    f.add_argument("--epochs", type=int, default=REFIT_EPOCHS)
     f.add_argument("--seeds", type=int, nargs="+", default=[0])
     f.add_argument("--batch", type=int, default=32)
     f.add_argument("--lr", type=float, default=1e-3)
     f.add_argument("--save", type=Path, default=None)
+    f.add_argument("--no-ends", action="store_true", help="leave a record's end sizes unread")
+    f.add_argument("--no-slant", action="store_true", help="and of them the ends' slants")
     a = p.parse_args()
     torch.set_num_threads(1)
     saved = read_checkpoint(a.ckpt)
-    model = with_both_terms(saved)
     t0 = time.perf_counter()
     if a.cmd == "record":
+        model = with_both_terms(saved, a.ends)
         rec = record(model, iter_samples(a.shards, a.samples), progress=True)
         save_record(rec, a.out)
         print(json.dumps({"out": str(a.out), "samples": len(rec), "s": time.perf_counter() - t0}))
         return
     train = joined([load_record(t) for t in a.train], a.samples)
     val = load_record(a.val)
+    ends = train.part_size.shape[1] > SIZE_DIM and not a.no_ends
+    if not ends:
+        train, val = without_ends(train), without_ends(val)
+    elif a.no_slant:
+        train, val = without_slants(train), without_slants(val)
+    model = with_both_terms(saved, ends)
     fits = []
     for seed in a.seeds:
         terms, history = fit(model.cfg, train, val, a.epochs, a.batch, a.lr, seed, progress=True)
@@ -106,6 +135,8 @@ def main() -> None:
             json.dumps(
                 {
                     "train_samples": len(train),
+                    "ends": ends,
+                    "slant": ends and not a.no_slant,
                     "seed": seed,
                     "best_epoch": history["best_epoch"],
                     "val_ats": history["val_ats"],

@@ -141,6 +141,10 @@ class ModelConfig:
     # labels' (model/families.py): on for new models since whole-model runs measured it
     # (docs/model.md, "The pairs' family term")
     pair_family: bool = True
+    # and each part's width and height at both ends of its length, the end nearer its attach
+    # point first (model/sizes.py, `end_sizes`): where two parts of one cut meet, their cut
+    # faces are one cross-section; off by default until a refit measured it (docs/model.md)
+    pair_ends: bool = False
     families: tuple[str, ...] = FAMILY_NAMES
     # what the trunk (and so the detector) reads: "table", each pixel's height above the table
     # plane fitted to the image, holes filled on that plane; or "median", the height above the
@@ -164,12 +168,17 @@ class ModelConfig:
             raise ConfigError(
                 f"unknown trunk_input {self.trunk_input!r}; one of {', '.join(TRUNK_INPUTS)}"
             )
-        for name in ("pair_shape", "pair_size", "pair_family"):
+        for name in ("pair_shape", "pair_size", "pair_family", "pair_ends"):
             if getattr(self, name) and self.geometry != "table":
                 raise ConfigError(
                     f"{name} reads the table-frame branch: it needs geometry 'table', not "
                     f"{self.geometry!r} (set {name} false)"
                 )
+        if self.pair_ends and not (self.pair_size or self.pair_family):
+            raise ConfigError(
+                "pair_ends adds to the sizes that pair_size and pair_family read: "
+                "it needs one of them"
+            )
         for name in ("table_cells", "table_tool_cells"):
             cells = getattr(self, name)
             if name == "table_tool_cells" and cells == 0:  # the parts' cells

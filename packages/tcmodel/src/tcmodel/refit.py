@@ -111,14 +111,19 @@ class Terms(nn.Module):
 def with_terms(ckpt: dict[str, Any], **terms: bool) -> TCGRCNN:
     """The model of a checkpoint read by `read_checkpoint`, in eval mode, with a new (untrained)
     module for each pair term set true in `terms` (`pair_size=True`, `pair_family=True`) that it
-    lacks; every other weight is the checkpoint's."""
+    lacks; every other weight is the checkpoint's. `pair_ends=True`, where the model lacks it,
+    lengthens the sizes both terms read, so both start anew."""
     cfg: ModelConfig = ckpt["config"]
     new = {k: True for k, on in terms.items() if on and not getattr(cfg, k)}
     if not new:
         return build_model(ckpt)
     model = TCGRCNN(dataclasses.replace(cfg, **new))
-    missing, unexpected = model.load_state_dict(ckpt["model"], strict=False)
-    if unexpected or any(not k.startswith(tuple(f"{n}." for n in new)) for k in missing):
+    fresh = tuple(f"{n}." for n in new)
+    if "pair_ends" in new:
+        fresh += ("pair_size.", "pair_family.")
+    weights = {k: v for k, v in ckpt["model"].items() if not k.startswith(fresh)}
+    missing, unexpected = model.load_state_dict(weights, strict=False)
+    if unexpected or any(not k.startswith(fresh) for k in missing):
         raise CheckpointError(
             f"checkpoint weights do not fit its own config with {', '.join(new)}: missing "
             f"{missing[:1]}, unexpected {unexpected[:1]}"
@@ -126,16 +131,17 @@ def with_terms(ckpt: dict[str, Any], **terms: bool) -> TCGRCNN:
     return model.eval()
 
 
-def with_both_terms(ckpt: dict[str, Any]) -> TCGRCNN:
-    """The checkpoint's model with both terms (new ones where it has none): they read the
-    table-frame geometry branch, so a model without one is refused."""
+def with_both_terms(ckpt: dict[str, Any], ends: bool = False) -> TCGRCNN:
+    """The checkpoint's model with both terms (new ones where it has none; with `ends`, reading
+    the parts' end sizes too): they read the table-frame geometry branch, so a model without
+    one is refused."""
     cfg: ModelConfig = ckpt["config"]
     if cfg.geometry != "table":
         raise RefitError(
             f"the pairs' size and family terms read the table-frame geometry branch; this "
             f"{cfg.variant} model's geometry is {cfg.geometry!r}"
         )
-    return with_terms(ckpt, pair_size=True, pair_family=True)
+    return with_terms(ckpt, pair_size=True, pair_family=True, pair_ends=ends)
 
 
 @torch.no_grad()
@@ -266,15 +272,18 @@ def refit(
     epochs: int = REFIT_EPOCHS,
     seed: int = 0,
     progress: bool = False,
+    ends: bool = False,
 ) -> dict[str, Any]:
-    """Record the model of `ckpt` on both sets, fit its two terms, save the model with them to
-    `out` (with the checkpoint's training record, and how the terms were fitted); the summary."""
+    """Record the model of `ckpt` on both sets, fit its two terms (with `ends`, on the parts'
+    end sizes too), save the model with them to `out` (with the checkpoint's training record,
+    and how the terms were fitted); the summary."""
     saved = read_checkpoint(ckpt)
-    model = with_both_terms(saved)
+    model = with_both_terms(saved, ends)
     train, val = record(model, train_samples, progress), record(model, val_samples, progress)
     cfg = model.cfg
     own = None
-    if saved["config"].pair_size and saved["config"].pair_family:  # the run's own, to beat
+    was = saved["config"]
+    if was.pair_size and was.pair_family and was.pair_ends == cfg.pair_ends:  # its own, to beat
         own = Terms(model.pair_size, model.pair_family)
     terms, history = fit(cfg, train, val, epochs=epochs, seed=seed, start=own, progress=progress)
     summary = {
@@ -283,11 +292,13 @@ def refit(
         "val_samples": len(val),
         "epochs": epochs,
         "seed": seed,
+        "ends": cfg.pair_ends,
         "val_ats_without_terms": ats(None, val),
         **history,
     }
+    read = " (with the parts' end sizes)" if cfg.pair_ends else ""
     how = (
-        f"tcmodel refit: the pairs' size and family terms fitted on the recorded outputs of "
+        f"tcmodel refit: the pairs' size and family terms{read} fitted on the recorded outputs of "
         f"{len(train)} training samples, {epochs} epochs, seed {seed}, the best of "
         f"{len(val)} validation samples kept (epoch {history['best_epoch']}, ATS "
         f"{history['val_ats']:.3f})"

@@ -23,6 +23,10 @@ MIN_HEIGHT = 0.005  # m: a pixel higher than this above the table belongs to an 
 LOW, HIGH = 0.05, 0.95  # quantiles that bound an extent, so a stray pixel does not set it
 EXTENTS = 5  # object_sizes' numbers
 SIZE_DIM = EXTENTS + 2  # and footprint's
+END_NUMBERS = 3  # end_sizes' numbers at each of a part's two ends
+END_DIM = 2 * END_NUMBERS
+END_BAND = 0.015  # m: how far in from an end of its extent a pixel counts towards that end
+MIN_END_PIXELS = 3
 UNIT = 0.1  # m: sizes are given in decimetres, of the order of 1
 AREA_UNIT, VOLUME_UNIT = UNIT**2, UNIT**3 / 10  # of the order of 1 for a tool's part
 
@@ -65,6 +69,54 @@ def object_sizes(
             ]
         )
     return out / UNIT
+
+
+@torch.no_grad()
+def end_sizes(view: Scene, boxes: Tensor, owner: Tensor, points: Tensor, frames: Tensor) -> Tensor:
+    """(N, 4) part boxes (input pixels) in images `owner` (N,), each with its attach point
+    `points` (N, 3) and its crop's axes `frames` (N, 3, 3, camera_from_crop: x along the
+    heading, z the table's normal) -> (N, END_DIM) in decimetres, for each end of the extent
+    along the heading (the end nearer the attach point first), of the pixels within `END_BAND`
+    of it: the width across the heading, the highest height, and how far apart along the
+    heading the end lies on the two halves of that width (a cut at a slant). Two parts of one
+    cut meet at one cross-section, the cut face, which the whole part's sizes do not show; a
+    part's far end says what it is like where it does not meet. Zeros for an end with fewer
+    than `MIN_END_PIXELS` pixels."""
+    heights = view.heights
+    h, w = heights.shape[-2:]
+    out = torch.zeros(len(boxes), END_DIM, device=boxes.device, dtype=heights.dtype)
+    q = torch.tensor([LOW, HIGH], device=boxes.device, dtype=heights.dtype)
+    for k, (o, box) in enumerate(zip(owner.tolist(), boxes.tolist(), strict=True)):
+        u0, v0 = max(0, math.floor(box[0])), max(0, math.floor(box[1]))
+        u1, v1 = min(w, math.ceil(box[2])), min(h, math.ceil(box[3]))
+        z = heights[o, v0:v1, u0:u1]
+        on = z > MIN_HEIGHT
+        if not bool(on.any()):
+            continue
+        offset = view.xyz[o, v0:v1, u0:u1][on] - points[k]
+        along, across, z = offset @ frames[k, :, 0], offset @ frames[k, :, 1], z[on]
+        ends, outward = torch.quantile(along, q), torch.tensor([-1.0, 1.0]).to(along)
+        if ends[1].abs() < ends[0].abs():  # the attach point is at the high end
+            ends, outward = ends.flip(0), outward.flip(0)
+        for e, (end, sign) in enumerate(zip(ends, outward, strict=True)):
+            near = (along - end).abs() < END_BAND
+            if int(near.sum()) < MIN_END_PIXELS:
+                continue
+            out[k, END_NUMBERS * e : END_NUMBERS * (e + 1)] = end_section(
+                along[near] * sign, across[near], z[near], q
+            )
+    return out / UNIT
+
+
+def end_section(outward: Tensor, across: Tensor, z: Tensor, q: Tensor) -> Tensor:
+    """One end's pixels (how far out along the heading, across it, height) -> its width, its
+    highest height and its slant: how far apart the end lies on the two halves of the width."""
+    side = across < across.median()
+    slant = torch.zeros((), dtype=z.dtype, device=z.device)
+    if int(side.sum()) >= 2 and int((~side).sum()) >= 2:
+        tips = [torch.quantile(outward[half], HIGH) for half in (side, ~side)]
+        slant = (tips[0] - tips[1]).abs()
+    return torch.stack([torch.diff(torch.quantile(across, q))[0], torch.quantile(z, HIGH), slant])
 
 
 def centre_piece(on: Tensor) -> Tensor:

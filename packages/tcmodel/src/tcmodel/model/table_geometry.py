@@ -27,7 +27,7 @@ from .attach_maps import AttachMaps
 from .geometry import CROP, CropNet, ObjectGeometry
 from .poses import CLASSES, ENDS, axis_angle, compose, decompose, end_of, yaw_of
 from .rotations import rot_z
-from .sizes import footprint, object_sizes
+from .sizes import END_DIM, end_sizes, footprint, object_sizes
 from .table import Scene, Views, box_owners, box_rays, project, scenes, top_down
 
 # metres: each crop also goes in as "higher than this" masks, one channel a level. Normalisation
@@ -133,6 +133,7 @@ class TableGeometry(nn.Module):
         )
         self.refine_side = cfg.table_refine
         self.measure = cfg.pair_size or cfg.pair_family
+        self.ends = cfg.pair_ends
         self.part_refine = None
         if self.refine_side:
             self.part_refine = CropNet(3, cfg.norm, width=width, channels=channels)
@@ -308,6 +309,8 @@ class TableGeometry(nn.Module):
         tool = self.read_tool(tool_scene, views.tool_K, tool_boxes)
         part_rotations, face, end, yaw = parts.answer()
         point = parts.points(face, end, yaw) if parts.refined is None else parts.refined
+        if self.ends:
+            parts, tool = with_ends(parts, tool, part_scene, part_boxes, point)
         uv = project(point, parts.K)
         side_px = parts.K[:, 0, 0] * parts.side / parts.centres[:, 2].clamp(min=1e-3)
         return ObjectGeometry(
@@ -319,6 +322,20 @@ class TableGeometry(nn.Module):
             tool_poses=tool,
             part_xyz=point,
         )
+
+
+def with_ends(
+    parts: Poses, tool: Poses, scene: Scene, boxes: list[Tensor], points: Tensor
+) -> tuple[Poses, Poses]:
+    """The parts' sizes with their `end_sizes` at `points` (their attach points) appended, and
+    the tool's with as many zeros: the size term reads parts and tool alike."""
+    assert parts.sizes is not None and tool.sizes is not None
+    ends = end_sizes(scene, torch.cat(boxes), box_owners(boxes), points, parts.frames)
+    pad = tool.sizes.new_zeros(len(tool.sizes), END_DIM)
+    return (
+        dataclasses.replace(parts, sizes=torch.cat([parts.sizes, ends], 1)),
+        dataclasses.replace(tool, sizes=torch.cat([tool.sizes, pad], 1)),
+    )
 
 
 def axis_costs(poses: Poses, labels: Tensor) -> Tensor:

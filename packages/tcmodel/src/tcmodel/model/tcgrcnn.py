@@ -21,7 +21,7 @@ from .pyramid import Pyramid
 from .rois import RoIs
 from .rpn import build_rpn
 from .shape_pairs import ShapePairs
-from .sizes import SIZE_DIM
+from .sizes import END_DIM, SIZE_DIM
 from .table import Scene, Views, pixels_per_metre, scenes
 from .table_geometry import TableGeometry
 from .targets import false_parts, jitter_boxes, with_false_parts
@@ -39,8 +39,9 @@ SIZE_HIDDEN = 256  # the size term's width (docs/model.md, "The pairs' size term
 def size_and_family_terms(cfg: ModelConfig) -> tuple[ShapePairs | None, FamilyPairs | None]:
     """New (untrained) modules of the pairs' size and family terms, where `cfg` has them: the
     model's own, and what `tcmodel refit` fits again."""
-    size = ShapePairs(SIZE_DIM, SIZE_HIDDEN) if cfg.pair_size else None
-    family = FamilyPairs(SHAPE_DIM, SIZE_DIM, len(cfg.families)) if cfg.pair_family else None
+    sizes = SIZE_DIM + (END_DIM if cfg.pair_ends else 0)
+    size = ShapePairs(sizes, SIZE_HIDDEN) if cfg.pair_size else None
+    family = FamilyPairs(SHAPE_DIM, sizes, len(cfg.families)) if cfg.pair_family else None
     return size, family
 
 
