@@ -104,6 +104,26 @@ def test_a_model_without_the_terms_gets_them(shard_dir, val_dir, tmp_path):
     assert all(torch.equal(after[k], v) for k, v in before.items())
 
 
+def test_a_refit_with_the_ends_saves_new_terms_that_read_them(
+    trained_ckpt, shard_dir, val_dir, tmp_path
+):
+    """`--ends`: the terms are new (the model's own read fewer sizes, so there are none to
+    keep), and the saved model, run the whole way, measures the ends as the record did: it
+    scores what the fit measured."""
+    out = tmp_path / "ends.pt"
+    args = ["refit", "--ckpt", str(trained_ckpt), "--shards", str(shard_dir), "--val",
+            str(val_dir), "--out", str(out), "--samples", "8", "--epochs", "2", "--ends",
+            "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert summary["ends"] and summary["start_val_ats"] is None
+    saved = read_checkpoint(out)
+    assert saved["config"].pair_ends and not read_checkpoint(trained_ckpt)["config"].pair_ends
+    assert "end sizes" in saved["grafted"]["pair_terms"]
+    refitted = evaluate(load(out), iter_samples(val_dir), gt_boxes=True)
+    assert refitted["ats"] == pytest.approx(summary["val_ats"])
+
+
 def test_a_model_without_the_table_frame_branch_is_refused(tmp_path):
     cfg = model_config("tc-grcnn-sr", "tiny", geometry="heads", pair_shape=False,
                        pair_size=False, pair_family=False)  # fmt: skip

@@ -247,6 +247,12 @@ def _add_refit(sub: argparse._SubParsersAction) -> None:
         help=f"epochs of the fit ({REFIT_EPOCHS})",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--ends",
+        action="store_true",
+        help="the terms read each part's width, height and slant at its two ends too "
+        "(ModelConfig.pair_ends): new terms, unless the model's own read them",
+    )
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.set_defaults(func=_refit)
 
@@ -268,6 +274,7 @@ def _refit(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         seed=args.seed,
         progress=args.progress,
+        ends=args.ends,
     )
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     start, best = summary["start_val_ats"], summary["best_epoch"]
