@@ -141,9 +141,9 @@ class ModelConfig:
     # labels' (model/families.py): on for new models since whole-model runs measured it
     # (docs/model.md, "The pairs' family term")
     pair_family: bool = True
-    # and each part's width and height at both ends of its length, the end nearer its attach
-    # point first (model/sizes.py, `end_sizes`): where two parts of one cut meet, their cut
-    # faces are one cross-section; off by default until a refit measured it (docs/model.md)
+    # and each part's width, height and slant at both ends of its length, the end nearer its
+    # attach point first (model/sizes.py, `end_sizes`): two parts of one cut meet at one cross-
+    # section; off, as refits on 20,000 and 40,000 samples gained nothing (docs/model.md)
     pair_ends: bool = False
     families: tuple[str, ...] = FAMILY_NAMES
     # what the trunk (and so the detector) reads: "table", each pixel's height above the table
