@@ -121,7 +121,14 @@ def main() -> None:
         return
     train = joined([load_record(t) for t in a.train], a.samples)
     val = load_record(a.val)
-    ends = train.part_size.shape[1] > SIZE_DIM and not a.no_ends
+    recorded = {r.part_size.shape[1] > SIZE_DIM for r in (train, val)}
+    if len(recorded) > 1:
+        p.error("record the training and validation sets alike, both with --ends or neither")
+    if a.no_slant and a.save is not None:
+        p.error("--no-slant --save: the saved model would read the slants its terms never saw")
+    if a.no_ends and saved["config"].pair_ends:
+        p.error("--no-ends: this model's own config reads the ends")
+    ends = recorded.pop() and not a.no_ends
     if not ends:
         train, val = without_ends(train), without_ends(val)
     elif a.no_slant:

@@ -11,6 +11,7 @@ from tcmodel.model.rotations import rot_z
 from tcmodel.model.sizes import (
     AREA_UNIT,
     END_DIM,
+    END_NUMBERS,
     HIGH,
     LOW,
     SIZE_DIM,
@@ -190,7 +191,9 @@ def test_with_pair_ends_the_parts_sizes_end_in_their_end_sizes(generated_samples
         out = model(batch.tool, batch.parts, boxes=boxes, views=batch.views)
     parts, tool = out.objects.part_poses.sizes, out.objects.tool_poses.sizes
     assert parts.shape == (sum(len(b) for b in boxes[1]), SIZE_DIM + END_DIM)
-    assert int((parts[:, SIZE_DIM::2] > 0).any(1).sum()) >= len(parts) - 1  # widths, thin blades
+    # at 160x120 a pointed tip, or a thin blade, may show no width
+    widths = parts[:, SIZE_DIM::END_NUMBERS] > 0  # of each end
+    assert int(widths.any(1).sum()) >= len(parts) - 1 and float(widths.float().mean()) >= 0.75
     assert tool.shape == (2, SIZE_DIM + END_DIM) and tool[:, SIZE_DIM:].abs().sum() == 0
     assert model.pair_size.part[0].in_features == SIZE_DIM + END_DIM
     old = cfg.to_dict()

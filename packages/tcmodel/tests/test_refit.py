@@ -109,7 +109,8 @@ def test_a_refit_with_the_ends_saves_new_terms_that_read_them(
 ):
     """`--ends`: the terms are new (the model's own read fewer sizes, so there are none to
     keep), and the saved model, run the whole way, measures the ends as the record did: it
-    scores what the fit measured."""
+    scores what the fit measured. Refitted again, its own terms are kept where no epoch beats
+    them."""
     out = tmp_path / "ends.pt"
     args = ["refit", "--ckpt", str(trained_ckpt), "--shards", str(shard_dir), "--val",
             str(val_dir), "--out", str(out), "--samples", "8", "--epochs", "2", "--ends",
@@ -122,6 +123,11 @@ def test_a_refit_with_the_ends_saves_new_terms_that_read_them(
     assert "end sizes" in saved["grafted"]["pair_terms"]
     refitted = evaluate(load(out), iter_samples(val_dir), gt_boxes=True)
     assert refitted["ats"] == pytest.approx(summary["val_ats"])
+    # refitted again, the model's own terms read the ends already: they are the ones to beat
+    again = refit(out, iter_samples(shard_dir, 8), iter_samples(val_dir), tmp_path / "again.pt",
+                  epochs=1, ends=True)  # fmt: skip
+    assert again["start_val_ats"] == pytest.approx(summary["val_ats"])
+    assert again["val_ats"] >= again["start_val_ats"]
 
 
 def test_a_model_without_the_table_frame_branch_is_refused(tmp_path):

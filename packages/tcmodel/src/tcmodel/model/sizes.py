@@ -25,7 +25,7 @@ EXTENTS = 5  # object_sizes' numbers
 SIZE_DIM = EXTENTS + 2  # and footprint's
 END_NUMBERS = 3  # end_sizes' numbers at each of a part's two ends
 END_DIM = 2 * END_NUMBERS
-END_BAND = 0.015  # m: how far in from an end of its extent a pixel counts towards that end
+END_BAND = 0.015  # m: a pixel this near an end (its extent's quantile) counts towards it
 MIN_END_PIXELS = 3
 UNIT = 0.1  # m: sizes are given in decimetres, of the order of 1
 AREA_UNIT, VOLUME_UNIT = UNIT**2, UNIT**3 / 10  # of the order of 1 for a tool's part
@@ -75,10 +75,12 @@ def object_sizes(
 def end_sizes(view: Scene, boxes: Tensor, owner: Tensor, points: Tensor, frames: Tensor) -> Tensor:
     """(N, 4) part boxes (input pixels) in images `owner` (N,), each with its attach point
     `points` (N, 3) and its crop's axes `frames` (N, 3, 3, camera_from_crop: x along the
-    heading, z the table's normal) -> (N, END_DIM) in decimetres, for each end of the extent
-    along the heading (the end nearer the attach point first), of the pixels within `END_BAND`
-    of it: the width across the heading, the highest height, and how far apart along the
-    heading the end lies on the two halves of that width (a cut at a slant). Two parts of one
+    heading its crop was turned onto, z the table's normal) -> (N, END_DIM) in decimetres, for
+    each end of the extent along x (its `LOW` and `HIGH` quantiles; the end nearer the attach
+    point first), of the pixels within `END_BAND` of it either side: the width across x
+    (between quantiles), the highest height (the `HIGH` quantile), and how far apart along x
+    the end lies on the two halves of that width (a cut at a slant, or a crop a few degrees off
+    the part's axis). Two parts of one
     cut meet at one cross-section, the cut face, which the whole part's sizes do not show; a
     part's far end says what it is like where it does not meet. Zeros for an end with fewer
     than `MIN_END_PIXELS` pixels."""
