@@ -72,9 +72,12 @@ def test_a_batched_record_is_the_record_of_one_sample_at_a_time(trained_ckpt, ge
                 predictor.prepare(s.tool_depth, s.parts_depth, s.camera),
             ]
         )
+    # a batch of five takes other kernels than one sample: rounding, carried through the
+    # trained layers, reaches a few 1e-4 (a fresh clone's `make test` saw 3.7e-4); a sample's
+    # outputs mixed with another's would differ by far more
     for name in ("base", "part_emb", "part_size", "tool_emb", "tool_size"):
         torch.testing.assert_close(
-            getattr(batched, name), getattr(alone, name), atol=1e-4, rtol=1e-4
+            getattr(batched, name), getattr(alone, name), atol=1e-3, rtol=1e-3
         )
 
 
