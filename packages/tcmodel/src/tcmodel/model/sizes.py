@@ -31,6 +31,15 @@ UNIT = 0.1  # m: sizes are given in decimetres, of the order of 1
 AREA_UNIT, VOLUME_UNIT = UNIT**2, UNIT**3 / 10  # of the order of 1 for a tool's part
 
 
+def raised_pixels(view: Scene, image: int, box: list[float]) -> tuple[tuple[slice, slice], Tensor]:
+    """The window of `box` (input pixels, clipped to the image) in image `image`, and which of
+    its pixels stand higher than `MIN_HEIGHT` above the table: what an object's sizes read."""
+    h, w = view.heights.shape[-2:]
+    rows = slice(max(0, math.floor(box[1])), min(h, math.ceil(box[3])))
+    cols = slice(max(0, math.floor(box[0])), min(w, math.ceil(box[2])))
+    return (rows, cols), view.heights[image][rows, cols] > MIN_HEIGHT
+
+
 @torch.no_grad()
 def object_sizes(
     view: Scene, boxes: Tensor, owner: Tensor, centres: Tensor, angles: Tensor
@@ -41,20 +50,16 @@ def object_sizes(
     along the heading the heights' centre of mass lies from the extent's middle (unsigned: the
     heading is known modulo a half turn). A box with no pixel above `MIN_HEIGHT` gets zeros."""
     tables, heights = view.tables, view.heights
-    h, w = heights.shape[-2:]
     centred = ((centres - tables.origin[owner])[:, None] @ tables.frames[owner, :, :2])[:, 0]
     out = torch.zeros(len(boxes), EXTENTS, device=boxes.device, dtype=heights.dtype)
     q = torch.tensor([LOW, HIGH], device=boxes.device, dtype=heights.dtype)
     rows = zip(owner.tolist(), boxes.tolist(), angles.tolist(), strict=True)
     for k, (o, box, angle) in enumerate(rows):
-        u0, v0 = max(0, math.floor(box[0])), max(0, math.floor(box[1]))
-        u1, v1 = min(w, math.ceil(box[2])), min(h, math.ceil(box[3]))
-        z = heights[o, v0:v1, u0:u1]
-        on = z > MIN_HEIGHT
+        window, on = raised_pixels(view, o, box)
         if not bool(on.any()):
             continue
-        xy = view.plane[o, v0:v1, u0:u1][on] - centred[k]
-        z = z[on]
+        xy = view.plane[o][window][on] - centred[k]
+        z = heights[o][window][on]
         c, s = math.cos(angle), math.sin(angle)
         along, across = xy[:, 0] * c + xy[:, 1] * s, xy[:, 1] * c - xy[:, 0] * s
         lo, hi = torch.quantile(along, q)
@@ -80,23 +85,19 @@ def end_sizes(view: Scene, boxes: Tensor, owner: Tensor, points: Tensor, frames:
     point first), of the pixels within `END_BAND` of it either side: the width across x
     (between quantiles), the highest height (the `HIGH` quantile), and how far apart along x
     the end lies on the two halves of that width (a cut at a slant, or a crop a few degrees off
-    the part's axis). Two parts of one
-    cut meet at one cross-section, the cut face, which the whole part's sizes do not show; a
-    part's far end says what it is like where it does not meet. Zeros for an end with fewer
-    than `MIN_END_PIXELS` pixels."""
+    the part's axis). Two parts of one cut meet at one cross-section, the cut face, which the
+    whole part's sizes do not show; a part's far end says what it is like where it does not
+    meet. Zeros for an end with fewer than `MIN_END_PIXELS` pixels."""
     heights = view.heights
-    h, w = heights.shape[-2:]
     out = torch.zeros(len(boxes), END_DIM, device=boxes.device, dtype=heights.dtype)
     q = torch.tensor([LOW, HIGH], device=boxes.device, dtype=heights.dtype)
     for k, (o, box) in enumerate(zip(owner.tolist(), boxes.tolist(), strict=True)):
-        u0, v0 = max(0, math.floor(box[0])), max(0, math.floor(box[1]))
-        u1, v1 = min(w, math.ceil(box[2])), min(h, math.ceil(box[3]))
-        z = heights[o, v0:v1, u0:u1]
-        on = z > MIN_HEIGHT
+        window, on = raised_pixels(view, o, box)
         if not bool(on.any()):
             continue
-        offset = view.xyz[o, v0:v1, u0:u1][on] - points[k]
-        along, across, z = offset @ frames[k, :, 0], offset @ frames[k, :, 1], z[on]
+        offset = view.xyz[o][window][on] - points[k]
+        along, across = offset @ frames[k, :, 0], offset @ frames[k, :, 1]
+        z = heights[o][window][on]
         ends, outward = torch.quantile(along, q), torch.tensor([-1.0, 1.0]).to(along)
         if ends[1].abs() < ends[0].abs():  # the attach point is at the high end
             ends, outward = ends.flip(0), outward.flip(0)
