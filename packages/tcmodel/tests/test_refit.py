@@ -12,7 +12,7 @@ from tcmodel.config import model_config
 from tcmodel.evaluate import evaluate, iter_samples
 from tcmodel.model import TCGRCNN
 from tcmodel.predict import Predictor, load
-from tcmodel.refit import RefitError, ats, fit, record, refit, with_both_terms
+from tcmodel.refit import Record, RefitError, ats, fit, record, refit, with_both_terms
 from tcmodel.train import TrainArgs, train
 
 
@@ -49,6 +49,33 @@ def test_the_fit_learns_its_record(trained_ckpt, generated_samples):
     _, history = fit(model.cfg, r, r, epochs=40, batch=8, lr=3e-3)
     assert history["best_epoch"] > 0
     assert history["val_ats"] >= 0.9 > ats(None, r)
+
+
+def test_a_records_batch_holds_its_samples_pairs_and_objects_in_order():
+    """A batch of samples 0, 2 and 3 of a record of 3, 5, 2, 1 and 4 parts holds their pairs
+    (3 + 1 + 0 of 20) and their parts (3 + 2 + 1 of 15), end to end, and their tools: what the
+    fit's epochs are drawn from, sliced without scanning the whole record."""
+    counts = [3, 5, 2, 1, 4]
+    parts, pairs = sum(counts), sum(n * (n - 1) // 2 for n in counts)
+    whole = Record(
+        counts,
+        torch.arange(pairs, dtype=torch.float),
+        torch.arange(pairs) % 3 == 0,
+        torch.arange(parts, dtype=torch.float)[:, None].repeat(1, 4),
+        torch.arange(parts, dtype=torch.float)[:, None],
+        torch.arange(parts),
+        torch.arange(5, dtype=torch.float)[:, None],
+        torch.arange(5, dtype=torch.float)[:, None],
+        torch.arange(5),
+    )
+    b = whole.batch(torch.tensor([0, 2, 3]))
+    assert b.counts == [3, 2, 1]
+    assert b.base.tolist() == [0, 1, 2, 13]  # sample 0's three pairs, then sample 2's one
+    assert b.right.tolist() == [True, False, False, False]
+    assert b.part_family.tolist() == [0, 1, 2, 8, 9, 10]
+    assert b.part_emb[:, 0].tolist() == [0, 1, 2, 8, 9, 10]
+    assert b.tool_family.tolist() == [0, 2, 3]
+    assert b.pairs.tolist() == [[0, 1], [0, 2], [1, 2], [0, 1]] and b.owner.tolist() == [0, 0, 0, 1]
 
 
 def test_a_batched_record_is_the_record_of_one_sample_at_a_time(trained_ckpt, generated_samples):

@@ -57,17 +57,23 @@ class Record:
     pairs: Tensor = field(init=False)  # (P, 2) each pair's parts within its sample
     owner: Tensor = field(init=False)  # (P,) each pair's sample
     part_of: Tensor = field(init=False)  # each part's sample
+    pair_start: Tensor = field(init=False)  # (N + 1,) where each sample's pairs begin
+    part_start: Tensor = field(init=False)  # (N + 1,) where each sample's parts begin
 
     def __post_init__(self) -> None:
         self.pairs, self.owner = enumerate_pairs(self.counts)
-        self.part_of = torch.repeat_interleave(torch.arange(len(self)), torch.tensor(self.counts))
+        counts = torch.tensor(self.counts, dtype=torch.long)
+        self.part_of = torch.repeat_interleave(torch.arange(len(self)), counts)
+        self.part_start = _starts(counts)
+        self.pair_start = _starts(counts * (counts - 1) // 2)
 
     def __len__(self) -> int:
         return len(self.counts)
 
     def batch(self, samples: Tensor) -> Record:
-        """The record of some samples (sorted indices)."""
-        keep, parts = torch.isin(self.owner, samples), torch.isin(self.part_of, samples)
+        """The record of some samples (sorted indices); it costs what the batch holds, not what
+        the record does, so an epoch's time grows with the samples, not with their square."""
+        keep, parts = _rows(self.pair_start, samples), _rows(self.part_start, samples)
         return Record(
             [self.counts[int(i)] for i in samples],
             self.base[keep],
@@ -258,6 +264,18 @@ def fit(
     terms.load_state_dict(best_state)
     history["val_ats"], history[f"val_ats_t{CONFIDENT}"] = ats_above(terms, val, [0.0, CONFIDENT])
     return terms, history
+
+
+def _starts(lengths: Tensor) -> Tensor:
+    """(N + 1,) where each of N segments of these lengths begins, and the total last."""
+    return torch.cat([lengths.new_zeros(1), lengths.cumsum(0)])
+
+
+def _rows(start: Tensor, segments: Tensor) -> Tensor:
+    """The rows of some segments (indices into `start`'s), end to end, in their order."""
+    first, lengths = start[segments], start[segments + 1] - start[segments]
+    within = torch.arange(int(lengths.sum())) - _starts(lengths)[:-1].repeat_interleave(lengths)
+    return first.repeat_interleave(lengths) + within
 
 
 def _copy(state: dict[str, Tensor]) -> dict[str, Tensor]:
