@@ -3,6 +3,7 @@
 # the same data for the same steps, their Table I and Table II, the checkpoint we ship.
 #
 #   bench/reference/recipe.sh data            # train 10,000 (TRAIN_N=...) / val 100 / test 500
+#                                             # (and REFIT_N - TRAIN_N more for the refit)
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
 #   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) with seeds 0, 1, 2 (SEED_STEPS)
@@ -12,9 +13,10 @@
 #   bench/reference/recipe.sh ship            # the best variant -> datasets/checkpoints/
 #
 # Seeds: training 10000, validation 20000 (and 22000, val_fit: the 2,000 samples the refit
-# stops on), test 30000. tcgen derives every sample from (job seed, scene index), so the four
-# sets share no sample; the test set is the paper's 500 samples of 3 to 6 parts (tcgen's
-# default --parts 3-6).
+# stops on), test 30000; the refit's samples beyond the training set 11000, 12000, ... (sets of
+# 10,000, data/more-SEED). tcgen derives every sample from (job seed, scene index), so the sets
+# share no sample; the test set is the paper's 500 samples of 3 to 6 parts (tcgen's default
+# --parts 3-6).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 BIN=${BIN:-.venv/bin}
@@ -24,6 +26,11 @@ REF=${REF:-runs/reference}
 # seed, scene index), so a smaller TRAIN_N gives the first samples of the larger set
 STEPS=${STEPS:-6000}
 TRAIN_N=${TRAIN_N:-10000}
+# the samples the refit records: the training set's, then sets of 10,000 more (`data` makes
+# them) where REFIT_N is larger; the issue-13 recipe is STEPS=4000 REFIT_N=40000 (docs/model.md,
+# "Fewer steps, more samples for the refit")
+REFIT_N=${REFIT_N:-10000}
+MORE_SEEDS=$(seq 11000 1000 $((10000 + 1000 * ((REFIT_N - TRAIN_N + 9999) / 10000))))
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
 # the seed study trains TC-GRCNN(SR) anew with each seed for SEED_STEPS, shorter than the
 # variants' runs on a 2-core machine; seed 0 is trained again so that all three stop alike
@@ -47,6 +54,9 @@ data)
     "$BIN/tcgen" shard --n 100 --seed 20000 --out "$REF/data/val" "${GEN[@]}"
     "$BIN/tcgen" shard --n 500 --seed 30000 --out "$REF/data/test" "${GEN[@]}"
     "$BIN/tcgen" shard --n 2000 --seed 22000 --out "$REF/data/val_fit" "${GEN[@]}"
+    for s in $MORE_SEEDS; do
+        "$BIN/tcgen" shard --n 10000 --seed "$s" --out "$REF/data/more-$s" "${GEN[@]}"
+    done
     ;;
 train)
     # four runs at once on one thread each: on 2 cores every run gets the same share of the
@@ -99,12 +109,15 @@ sim)
 refit)
     # each run's pairs' size and family terms fitted again on its outputs of REFIT_N training
     # samples, early-stopped on the 2,000 of data/val_fit: a whole-model run underfits them
-    # (docs/model.md, "Fitting the pair terms again")
+    # (docs/model.md, "Fitting the pair terms again"); the runs at once, one thread each
+    shards=("$REF/data/train")
+    for s in $MORE_SEEDS; do shards+=("$REF/data/more-$s"); done
     for v in $VARIANTS; do
-        OMP_NUM_THREADS=1 "$BIN/tcmodel" refit --ckpt "$REF/$v/last.pt" \
-            --shards "$REF/data/train" --val "$REF/data/val_fit" --out "$REF/$v/refit.pt" \
-            --samples "${REFIT_N:-10000}" --epochs "${REFIT_EPOCHS:-35}" --no-progress
+        OMP_NUM_THREADS=1 "$BIN/tcmodel" refit --ckpt "$REF/$v/last.pt" --shards "${shards[@]}" \
+            --val "$REF/data/val_fit" --out "$REF/$v/refit.pt" --samples "$REFIT_N" \
+            --epochs "${REFIT_EPOCHS:-35}" --no-progress > "$REF/$v.refit.log" 2>&1 &
     done
+    wait
     ;;
 ship)
     # the exported file itself (float16 weights) is what eval.json scores
