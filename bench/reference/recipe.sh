@@ -3,7 +3,7 @@
 # the same data for the same steps, their Table I and Table II, the checkpoint we ship.
 #
 #   bench/reference/recipe.sh data            # train 10,000 (TRAIN_N=...) / val 100 / test 500
-#                                             # (and REFIT_N - TRAIN_N more for the refit)
+#                                             # (and sets of 10,000 more for REFIT_N > TRAIN_N)
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
 #   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) with seeds 0, 1, 2 (SEED_STEPS)
@@ -30,7 +30,13 @@ TRAIN_N=${TRAIN_N:-10000}
 # them) where REFIT_N is larger; the issue-13 recipe is STEPS=4000 REFIT_N=40000 (docs/model.md,
 # "Fewer steps, more samples for the refit")
 REFIT_N=${REFIT_N:-10000}
-MORE_SEEDS=$(seq 11000 1000 $((10000 + 1000 * ((REFIT_N - TRAIN_N + 9999) / 10000))))
+MORE_SETS=$(((REFIT_N - TRAIN_N + 9999) / 10000))
+if [ "$MORE_SETS" -gt 9 ]; then
+    # seeds 20000 and up are the validation and test sets'
+    echo "REFIT_N=$REFIT_N: at most 9 sets of 10,000 beyond the training set's" >&2
+    exit 2
+fi
+MORE_SEEDS=$(seq 11000 1000 $((10000 + 1000 * MORE_SETS)))
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
 # the seed study trains TC-GRCNN(SR) anew with each seed for SEED_STEPS, shorter than the
 # variants' runs on a 2-core machine; seed 0 is trained again so that all three stop alike
@@ -45,6 +51,14 @@ GEN=(--resolution 320x240 --noise kinect --workers "${WORKERS:-2}" --quiet)
 TRAIN=(--preset small --steps "$STEPS" --batch-size 4 --optimizer adamw --lr 0.001
        --schedule cosine --warmup 200 --val "$REF/data/val" --val-every 1000 --val-samples 100
        --ckpt-every 250 --log-every 50 --no-progress)
+
+# the background jobs started last, each waited for: the stage fails where one of them did (its
+# log says why), which a bare `wait` would not tell
+wait_all() {
+    local rc=0 pid
+    for pid in $(jobs -p); do wait "$pid" || rc=$?; done
+    return "$rc"
+}
 
 stage=${1:?usage: recipe.sh data|train|seeds|eval|sim|refit|ship [--resume]}
 shift
@@ -65,7 +79,7 @@ train)
         OMP_NUM_THREADS=1 "$BIN/tcmodel" train --shards "$REF/data/train" --out "$REF/$v" \
             --variant "$v" --seed 0 "${TRAIN[@]}" "$@" > "$REF/$v.log" 2>&1 &
     done
-    wait
+    wait_all
     ;;
 seeds)
     # the spread between seeds that the ablation's differences are read against
@@ -74,7 +88,7 @@ seeds)
             --out "$REF/tc-grcnn-sr-seed$s" --variant tc-grcnn-sr --seed "$s" "${TRAIN[@]}" \
             --steps "$SEED_STEPS" "$@" > "$REF/tc-grcnn-sr-seed$s.log" 2>&1 &
     done
-    wait
+    wait_all
     ;;
 eval)
     # Table I on the model's own boxes and on the labels' (pair choice and geometry alone),
@@ -117,7 +131,7 @@ refit)
             --val "$REF/data/val_fit" --out "$REF/$v/refit.pt" --samples "$REFIT_N" \
             --epochs "${REFIT_EPOCHS:-35}" --no-progress > "$REF/$v.refit.log" 2>&1 &
     done
-    wait
+    wait_all
     ;;
 ship)
     # the exported file itself (float16 weights) is what eval.json scores

@@ -71,8 +71,9 @@ class Record:
         return len(self.counts)
 
     def batch(self, samples: Tensor) -> Record:
-        """The record of some samples (sorted indices); it costs what the batch holds, not what
-        the record does, so an epoch's time grows with the samples, not with their square."""
+        """The record of some samples (indices, in the order they come); it costs what the batch
+        holds, not what the record does, so an epoch's time grows with the samples, not their
+        square."""
         keep, parts = _rows(self.pair_start, samples), _rows(self.part_start, samples)
         return Record(
             [self.counts[int(i)] for i in samples],
@@ -274,7 +275,8 @@ def _starts(lengths: Tensor) -> Tensor:
 def _rows(start: Tensor, segments: Tensor) -> Tensor:
     """The rows of some segments (indices into `start`'s), end to end, in their order."""
     first, lengths = start[segments], start[segments + 1] - start[segments]
-    within = torch.arange(int(lengths.sum())) - _starts(lengths)[:-1].repeat_interleave(lengths)
+    begins = _starts(lengths)[:-1].repeat_interleave(lengths)  # where each row's segment begins
+    within = torch.arange(len(begins), device=start.device) - begins
     return first.repeat_interleave(lengths) + within
 
 
