@@ -119,9 +119,12 @@ def test_resume_continues_the_run(shard_dir, tmp_path):
     base = logged_run(shard_dir, tmp_path)
     before = train(TrainArgs(steps=3, **base))
     first = (tmp_path / "metrics.csv").read_text()
+    first_wall = torch.load(tmp_path / "last.pt", weights_only=True)["wall_s"]
     summary = train(TrainArgs(steps=5, resume=True, **base))
-    assert summary["steps"] == 5
-    assert summary["wall_s"] > before["wall_s"] > 0  # the run's time, summed over resumes
+    assert summary["steps"] == 5 and before["wall_s"] > 0
+    # the run's time, summed over resumes: the checkpoints' unrounded seconds (the summaries'
+    # are rounded to 0.1 s, and two more steps of the tiny preset can take less)
+    assert torch.load(tmp_path / "last.pt", weights_only=True)["wall_s"] > first_wall > 0
     with open(tmp_path / "metrics.csv") as f:
         steps = [int(r["step"]) for r in csv.DictReader(f)]
     assert steps == [1, 2, 3, 4, 5]
