@@ -77,7 +77,8 @@ def test_a_records_batch_holds_its_samples_pairs_and_objects_in_order():
     assert b.tool_family.tolist() == [0, 2, 3]
     assert b.pairs.tolist() == [[0, 1], [0, 2], [1, 2], [0, 1]] and b.owner.tolist() == [0, 0, 0, 1]
     some = torch.tensor([1, 3])  # 5 parts then 1: pairs 3 to 12 and none
-    keep, parts = torch.isin(whole.owner, some), torch.isin(whole.part_of, some)
+    part_of = torch.repeat_interleave(torch.arange(5), torch.tensor(counts))
+    keep, parts = torch.isin(whole.owner, some), torch.isin(part_of, some)
     b = whole.batch(some)
     assert torch.equal(b.base, whole.base[keep]) and torch.equal(
         b.part_size, whole.part_size[parts]

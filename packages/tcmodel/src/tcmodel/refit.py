@@ -56,16 +56,13 @@ class Record:
     tool_family: Tensor
     pairs: Tensor = field(init=False)  # (P, 2) each pair's parts within its sample
     owner: Tensor = field(init=False)  # (P,) each pair's sample
-    part_of: Tensor = field(init=False)  # each part's sample
     pair_start: Tensor = field(init=False)  # (N + 1,) where each sample's pairs begin
     part_start: Tensor = field(init=False)  # (N + 1,) where each sample's parts begin
 
     def __post_init__(self) -> None:
         self.pairs, self.owner = enumerate_pairs(self.counts)
-        counts = torch.tensor(self.counts, dtype=torch.long)
-        self.part_of = torch.repeat_interleave(torch.arange(len(self)), counts)
-        self.part_start = _starts(counts)
-        self.pair_start = _starts(counts * (counts - 1) // 2)
+        self.part_start = _starts(torch.tensor(self.counts, dtype=torch.long))
+        self.pair_start = _starts(torch.bincount(self.owner, minlength=len(self)))
 
     def __len__(self) -> int:
         return len(self.counts)
