@@ -148,6 +148,18 @@ def test_the_pyramids_top_down_pass_is_torchvisions(size):
     assert all(torch.equal(a, b) for a, b in zip(trained, reference, strict=True))
 
 
+def test_the_pyramid_stops_at_the_pair_level_on_the_labels_boxes():
+    """On the labels' boxes only the pair branch reads the pyramid: `pair_only` leaves out the
+    stride-4 level (the FPN's largest convolutions) and keeps the others to the bit."""
+    model = TCGRCNN(model_config("tc-grcnn-sr", "tiny")).eval()
+    torch.manual_seed(0)
+    with torch.no_grad():
+        levels = model.trunk(torch.rand(2, 1, 96, 128))
+        whole, pair = model.pyramid(levels), model.pyramid(levels, pair_only=True)
+    assert list(pair) == ["1", "2"] and model.pyramid.pair_level == "1"
+    assert all(torch.equal(pair[k], whole[k]) for k in pair)
+
+
 def test_a_config_from_before_the_fpn_builds_the_single_level_model():
     """Checkpoints without `features` (the shipped one) are single-level: layer3 for all, and
     one set of detection heads for both images."""

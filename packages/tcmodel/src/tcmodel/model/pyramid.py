@@ -43,19 +43,21 @@ class Pyramid(nn.Module):
             self.out_channels = trunk.out_channels
             self.pair_level, self.pair_stride = "0", trunk.stride
 
-    def forward(self, levels: list[Tensor]) -> dict[str, Tensor]:
+    def forward(self, levels: list[Tensor], pair_only: bool = False) -> dict[str, Tensor]:
         """The FPN's own top-down pass (its blocks, its order), with each coarser map brought up
-        by `upsample`."""
+        by `upsample`. `pair_only` stops the pass at the pair branch's level: on the labels'
+        boxes nothing reads the finer levels, whose convolutions are the FPN's largest."""
         if self.fpn is None:
             return {"0": levels[-1]}
         inner, outer = self.fpn.inner_blocks, self.fpn.layer_blocks
         last = inner[-1](levels[-1])
         results = [outer[-1](last)]
-        for k in range(len(levels) - 2, -1, -1):
+        finest = PAIR_LEVEL if pair_only else 0
+        for k in range(len(levels) - 2, finest - 1, -1):
             lateral = inner[k](levels[k])
             last = lateral + upsample(last, lateral.shape[-2:])
             results.insert(0, outer[k](last))
-        return OrderedDict(zip(self.names, results, strict=True))
+        return OrderedDict(zip(self.names[finest:], results, strict=True))
 
 
 def upsample(x: Tensor, size: tuple[int, ...]) -> Tensor:

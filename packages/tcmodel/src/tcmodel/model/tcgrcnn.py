@@ -121,7 +121,7 @@ class TCGRCNN(nn.Module):
         work in metres."""
         if targets is not None and boxes is not None:
             raise ValueError("give targets (training) or boxes (--gt-boxes), not both")
-        levels, seen = self.levels(tool, parts, views)
+        levels, seen = self.levels(tool, parts, views, pair_only=boxes is not None)
         features = levels[self.pyramid.pair_level]
         if boxes is not None:
             return self.pair_branch(
@@ -138,12 +138,13 @@ class TCGRCNN(nn.Module):
         return result
 
     def levels(
-        self, tool: Tensor, parts: Tensor, views: Views | None
+        self, tool: Tensor, parts: Tensor, views: Views | None, pair_only: bool = False
     ) -> tuple[dict[str, Tensor], tuple[Scene, Scene] | None]:
-        """The trunk's and pyramid's levels of the B tool images then the B parts images, and
-        the images' scenes where the trunk's input (heights above the table) needed them."""
+        """The trunk's and pyramid's levels of the B tool images then the B parts images (only
+        the pair branch's and the coarser with `pair_only`), and the images' scenes where the
+        trunk's input (heights above the table) needed them."""
         if self.cfg.trunk_input != "table":
-            return self.pyramid(self.trunk(torch.cat([tool, parts]))), None
+            return self.pyramid(self.trunk(torch.cat([tool, parts])), pair_only), None
         if views is None:
             raise ValueError("a trunk that reads heights above the table needs the camera (views)")
         seen = scenes(tool, parts, views, self.cfg.depth_scale)
@@ -153,7 +154,7 @@ class TCGRCNN(nn.Module):
                 above_table(seen[1], parts, self.cfg.depth_scale),
             ]
         )
-        return self.pyramid(self.trunk(heights)), seen
+        return self.pyramid(self.trunk(heights), pair_only), seen
 
     def detect(
         self,
