@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -116,6 +117,39 @@ def test_a_batched_record_is_the_record_of_one_sample_at_a_time(trained_ckpt, ge
         torch.testing.assert_close(getattr(batched, name), one, atol=3e-3 * scale, rtol=0)
 
 
+def test_the_record_leaves_out_the_looks_that_only_place_the_attach_point(generated_samples):
+    """The third looks (the close-up on the attach point, the face) feed no size the terms read
+    unless they read the ends: the record leaves them out and records what the whole model
+    outputs, and the model has them again afterwards."""
+    cfg = dataclasses.replace(
+        model_config("tc-grcnn-sr", "tiny"), table_refine=0.1, table_face=True
+    )
+    torch.manual_seed(0)
+    model = TCGRCNN(cfg).eval()
+    looks = model.geometry.part_face, model.geometry.part_refine
+    calls = []
+
+    def counted(look):
+        def embed(*args):
+            calls.append(look)
+            return type(look).embed(look, *args)
+
+        return embed
+
+    for look in looks:
+        look.embed = counted(look)  # a look runs its net's `embed`, not its forward
+    recorded = record(model, generated_samples[:3])
+    assert not calls
+    assert (model.geometry.part_face, model.geometry.part_refine) == looks
+    predictor = Predictor(model, cfg)
+    with torch.no_grad():
+        out = predictor.forward([predictor.prepare_sample(s, True) for s in generated_samples[:3]])
+    assert set(calls) == set(looks)  # the whole model looks three times
+    assert torch.equal(recorded.part_emb, out.objects.part_poses.embedding)
+    assert torch.equal(recorded.part_size, out.objects.part_poses.sizes)
+    assert torch.equal(recorded.tool_emb, out.objects.tool_poses.embedding)
+
+
 def test_a_model_without_the_terms_gets_them(shard_dir, val_dir, tmp_path):
     """A run trained without the two terms is refitted with new ones (its other weights kept);
     there are no terms of its own to keep."""
@@ -176,6 +210,8 @@ def test_a_model_without_the_table_frame_branch_is_refused(tmp_path):
     )
     with pytest.raises(RefitError, match="geometry is 'heads'"):
         with_both_terms(read_checkpoint(tmp_path / "heads.pt"))
+    with pytest.raises(RefitError, match="geometry is 'heads'"):  # nor is its record made
+        record(TCGRCNN(cfg).eval(), [])
 
 
 def test_cli_refit(trained_ckpt, shard_dir, val_dir, tmp_path, capsys):

@@ -28,6 +28,7 @@ from .config import REFIT_EPOCHS, ModelConfig
 from .data import family_index
 from .model.families import family_loss
 from .model.pairs import enumerate_pairs, segment_log_softmax
+from .model.table_geometry import TableGeometry
 from .model.tcgrcnn import TCGRCNN, size_and_family_terms
 from .predict import Predictor
 
@@ -139,25 +140,37 @@ def with_both_terms(ckpt: dict[str, Any], ends: bool = False) -> TCGRCNN:
     """The checkpoint's model with both terms (new ones where it has none; with `ends`, reading
     the parts' end sizes too): they read the table-frame geometry branch, so a model without
     one is refused."""
-    cfg: ModelConfig = ckpt["config"]
+    refuse_without_table_geometry(ckpt["config"])
+    return with_terms(ckpt, pair_size=True, pair_family=True, pair_ends=ends)
+
+
+def refuse_without_table_geometry(cfg: ModelConfig) -> None:
+    """The terms, and so their record, read the table-frame geometry branch's vectors."""
     if cfg.geometry != "table":
         raise RefitError(
             f"the pairs' size and family terms read the table-frame geometry branch; this "
             f"{cfg.variant} model's geometry is {cfg.geometry!r}"
         )
-    return with_terms(ckpt, pair_size=True, pair_family=True, pair_ends=ends)
 
 
 @torch.no_grad()
 def record(
     model: TCGRCNN, samples: Iterable[Sample], progress: bool = False, batch: int = RECORD_BATCH
 ) -> Record:
-    """The frozen model's outputs on each sample's labelled boxes, its two terms left out;
-    `batch` samples a forward, which changes the outputs only by float rounding."""
+    """The frozen model's outputs on each sample's labelled boxes, its two terms left out, and
+    the geometry branch's third looks too where the terms read no end sizes (an eighth of the
+    time in a profile); `batch` samples a forward, which changes the outputs only by float
+    rounding."""
     if batch < 1:
         raise ValueError(f"a record runs at least one sample a forward; got batch={batch}")
+    refuse_without_table_geometry(model.cfg)
     terms = model.pair_size, model.pair_family
     model.pair_size = model.pair_family = None  # the logits without them; the sizes still made
+    geometry = model.geometry
+    assert isinstance(geometry, TableGeometry)  # as its config says
+    looks = geometry.part_face, geometry.part_refine
+    if not model.cfg.pair_ends:  # the third looks place the attach point: only the ends read it
+        geometry.part_face = geometry.part_refine = None
     predictor = Predictor(model, model.cfg)
     rows: dict[str, list[Tensor]] = {k: [] for k in ("base", "right", "pe", "ps", "te", "ts")}
     counts: list[int] = []
@@ -179,6 +192,7 @@ def record(
                 tool_families.append(s.tool.family)
     finally:
         model.pair_size, model.pair_family = terms
+        geometry.part_face, geometry.part_refine = looks
     if not counts:
         raise RefitError("no samples to record")
     cat = {k: torch.cat(v) for k, v in rows.items()}
