@@ -9,7 +9,7 @@ import torch
 from tcmodel.cli import model_overrides
 from tcmodel.config import ConfigError, ModelConfig, model_config
 from tcmodel.data import collate, encode
-from tcmodel.model.pairs import enumerate_pairs
+from tcmodel.model.pairs import enumerate_pairs, pair_rows
 from tcmodel.model.shape_pairs import ShapePairs
 from tcmodel.model.tcgrcnn import TCGRCNN
 
@@ -30,6 +30,27 @@ def test_a_pairs_shape_score_does_not_depend_on_the_order_of_its_parts():
     for p, x in zip(pairs, logits, strict=True):
         assert old[tuple(p.tolist())] == pytest.approx(float(x), abs=1e-6)
     assert not torch.allclose(other, logits)
+
+
+def test_the_score_summed_from_each_objects_projections_is_the_score_of_the_pairs_vectors():
+    """The factorised first layer gives what the score gives on each pair's concatenated
+    vectors, in both orders, and the same gradients to the weights."""
+    torch.manual_seed(0)
+    scorer = ShapePairs(7, hidden=16)
+    counts = [3, 6, 4]
+    parts, tool = torch.randn(sum(counts), 7), torch.randn(len(counts), 7)
+    pairs, owner = enumerate_pairs(counts)
+    a, b = scorer.part(parts)[pair_rows(pairs, owner, counts)].unbind(1)
+    t = scorer.tool(tool)[owner]
+    whole = torch.cat(
+        [scorer.score(torch.cat([a, b, t], -1)), scorer.score(torch.cat([b, a, t], -1))], -1
+    ).logsumexp(-1)
+    factorised = scorer(parts, tool, pairs, owner, counts)
+    torch.testing.assert_close(factorised, whole)
+    weight = scorer.score[0].weight
+    (grad_whole,) = torch.autograd.grad(whole.square().sum(), weight)
+    (grad_factorised,) = torch.autograd.grad(factorised.square().sum(), weight)
+    torch.testing.assert_close(grad_factorised, grad_whole)
 
 
 def test_the_shape_term_needs_the_table_frame_branch():

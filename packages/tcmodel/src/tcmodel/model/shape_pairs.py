@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from .pairs import pair_rows
 
@@ -32,10 +33,22 @@ class ShapePairs(nn.Module):
         self, parts: Tensor, tool: Tensor, pairs: Tensor, owner: Tensor, counts: list[int]
     ) -> Tensor:
         """parts (sum counts, D), tool (B, D); pairs (P, 2), owner (P,) from enumerate_pairs
-        -> (P,) logits."""
-        a, b = self.part(parts)[pair_rows(pairs, owner, counts)].unbind(1)
-        t = self.tool(tool)[owner]
+        -> (P,) logits.
+
+        The score's first layer reads a pair's three vectors end to end, so it is the sum of
+        what it makes of each: every part is projected once for each of its two roles and every
+        tool once, and each pair sums its rows of them. A sample's 3 to 6 parts make 3 to 15
+        pairs, each scored in both orders, so this multiplies 2.6 to 7 times less than the layer
+        on every pair's concatenation (the fit's most of an epoch), with the same logits to
+        float rounding."""
+        first, hidden = self.score[0], self.score[0].out_features
+        as_first, as_second, of_tool = first.weight.split(hidden, dim=1)
+        a, b = pair_rows(pairs, owner, counts).unbind(1)
+        roles = F.linear(self.part(parts), torch.cat([as_first, as_second]))
+        leads, follows = roles.split(hidden, dim=1)
+        tool_row = F.linear(self.tool(tool), of_tool, first.bias)[owner]
+        rest = self.score[1:]
         orders = torch.cat(
-            [self.score(torch.cat([a, b, t], -1)), self.score(torch.cat([b, a, t], -1))], -1
+            [rest(leads[a] + follows[b] + tool_row), rest(leads[b] + follows[a] + tool_row)], -1
         )
         return orders.logsumexp(-1)
