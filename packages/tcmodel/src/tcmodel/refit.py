@@ -33,7 +33,9 @@ from .model.tcgrcnn import TCGRCNN, size_and_family_terms
 from .predict import Predictor
 
 CONFIDENT = 0.9  # ATS-T's threshold that the fit reports beside ATS
-RECORD_BATCH = 16  # samples a forward while recording: 10-20 % less time a sample on a CPU
+# samples a forward while recording: on a CPU 8 cost a quarter less a sample than 1, and a sixth
+# less than 16, whose activations outgrow the caches (docs/model.md)
+RECORD_BATCH = 8
 
 
 class RefitError(ValueError):
