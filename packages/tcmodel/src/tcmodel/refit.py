@@ -257,8 +257,8 @@ def fit(
         f"val_ats_t{CONFIDENT}_by_epoch": [],
         "best_epoch": 0,
     }
-    # fused: one kernel a step for all the terms' tensors, where the loop over them took a
-    # quarter of an epoch's time on a CPU
+    # fused: one kernel a step for all the terms' tensors, where the loop over them took a sixth
+    # of an epoch's time on a CPU
     opt = torch.optim.AdamW(terms.parameters(), lr=lr, weight_decay=1e-4, fused=True)
     for epoch in _bar(range(epochs), progress, "fit"):
         terms.train()
