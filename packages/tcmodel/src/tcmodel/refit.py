@@ -27,7 +27,7 @@ from .checkpoint import CheckpointError, build_model, read_checkpoint, save_with
 from .config import REFIT_EPOCHS, ModelConfig
 from .data import family_index
 from .model.families import family_loss
-from .model.pairs import enumerate_pairs, segment_log_softmax
+from .model.pairs import enumerate_pairs, segment_log_softmax, segment_starts
 from .model.table_geometry import TableGeometry
 from .model.tcgrcnn import TCGRCNN, size_and_family_terms
 from .predict import Predictor
@@ -64,8 +64,8 @@ class Record:
 
     def __post_init__(self) -> None:
         self.pairs, self.owner = enumerate_pairs(self.counts)
-        self.part_start = _starts(torch.tensor(self.counts, dtype=torch.long))
-        self.pair_start = _starts(torch.bincount(self.owner, minlength=len(self)))
+        self.part_start = segment_starts(torch.tensor(self.counts, dtype=torch.long))
+        self.pair_start = segment_starts(torch.bincount(self.owner, minlength=len(self)))
 
     def __len__(self) -> int:
         return len(self.counts)
@@ -282,15 +282,11 @@ def fit(
     return terms, history
 
 
-def _starts(lengths: Tensor) -> Tensor:
-    """(N + 1,) where each of N segments of these lengths begins, and the total last."""
-    return torch.cat([lengths.new_zeros(1), lengths.cumsum(0)])
-
-
 def _rows(start: Tensor, segments: Tensor) -> Tensor:
     """The rows of some segments (indices into `start`'s), end to end, in their order."""
     first, lengths = start[segments], start[segments + 1] - start[segments]
-    begins = _starts(lengths)[:-1].repeat_interleave(lengths)  # where each row's segment begins
+    # where each row's segment begins
+    begins = segment_starts(lengths)[:-1].repeat_interleave(lengths)
     within = torch.arange(len(begins), device=start.device) - begins
     return first.repeat_interleave(lengths) + within
 

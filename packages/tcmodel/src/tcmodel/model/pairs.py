@@ -26,9 +26,14 @@ def enumerate_pairs(counts: list[int], device: torch.device | None = None) -> tu
     return torch.cat(pairs), torch.cat(owner)
 
 
+def segment_starts(lengths: Tensor) -> Tensor:
+    """(N + 1,) where each of N segments of these lengths begins, and the total last."""
+    return torch.cat([lengths.new_zeros(1), lengths.cumsum(0)])
+
+
 def pair_rows(pairs: Tensor, owner: Tensor, counts: list[int]) -> Tensor:
     """(P, 2) rows, in the samples' parts concatenated, of each pair's two parts."""
-    first = torch.tensor([0, *counts], device=pairs.device).cumsum(0)[:-1]
+    first = segment_starts(torch.tensor(counts, dtype=torch.long, device=pairs.device))[:-1]
     return first[owner][:, None] + pairs
 
 
