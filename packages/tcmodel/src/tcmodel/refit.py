@@ -258,7 +258,7 @@ def fit(
         "best_epoch": 0,
     }
     # fused: one kernel a step for all the terms' tensors, where the loop over them took a sixth
-    # of an epoch's time on a CPU
+    # of an epoch's time on an Intel Xeon (on an AMD EPYC, within the epochs' noise)
     opt = torch.optim.AdamW(terms.parameters(), lr=lr, weight_decay=1e-4, fused=True)
     for epoch in _bar(range(epochs), progress, "fit"):
         terms.train()
