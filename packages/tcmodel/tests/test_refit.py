@@ -52,6 +52,24 @@ def test_the_fit_learns_its_record(trained_ckpt, generated_samples):
     assert history["val_ats"] >= 0.9 > ats(None, r)
 
 
+def test_the_fit_keeps_the_epoch_of_the_score_it_is_told(trained_ckpt, generated_samples):
+    """Kept by ATS the fit keeps the first epoch of its best validation ATS; kept by ATS-T(0.9)
+    a later one, where the terms choose as well and more surely: each the first epoch of its
+    own score's best, and the two apart on this record."""
+    model = with_both_terms(read_checkpoint(trained_ckpt))
+    r = record(model, generated_samples)
+    kept = {}
+    for above in (0.0, 0.9):
+        _, h = fit(model.cfg, r, r, epochs=40, batch=8, lr=3e-3, keep_above=above)
+        by = h["val_ats_t0.9_by_epoch"] if above else h["val_ats_by_epoch"]
+        assert h["best_epoch"] == by.index(max(by)) + 1
+        assert (h["val_ats_t0.9"] if above else h["val_ats"]) == pytest.approx(max(by))
+        kept[h["kept_by"]] = h["best_epoch"]
+    assert kept["ATS"] < kept["ATS-T(0.9)"]
+    with pytest.raises(ValueError, match="keep_above"):
+        fit(model.cfg, r, r, epochs=1, keep_above=1.0)
+
+
 def test_a_records_batch_holds_its_samples_pairs_and_objects_in_order():
     """A batch of samples 0, 2 and 3 of a record of 3, 5, 2, 1 and 4 parts holds their pairs
     (3 + 1 + 0 of 20) and their parts (3 + 2 + 1 of 15), end to end, and their tools: what the
@@ -226,6 +244,12 @@ def test_cli_refit(trained_ckpt, shard_dir, val_dir, tmp_path, capsys):
     with pytest.raises(SystemExit):  # argparse names the value
         main([*args, "--epochs", "0"])
     assert "--epochs: 0 is not at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # before the record, not after it
+        main([*args, "--keep-above", "1.5"])
+    assert "--keep-above: 1.5 is not in [0, 1)" in capsys.readouterr().err
+    assert main([*args, "--keep-above", "0.9"]) == 0
+    assert json.loads(out.with_suffix(".json").read_text())["kept_by"] == "ATS-T(0.9)"
+    assert "by its ATS-T(0.9)" in capsys.readouterr().out
     json_out = [*args[: args.index("--out") + 1], str(tmp_path / "refit.json"),
                 *args[args.index("--out") + 2 :]]  # fmt: skip
     assert main(json_out) == 2

@@ -50,6 +50,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def score_threshold(text: str) -> float:
+    """A threshold on a softmax score, in [0, 1)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is not in [0, 1)")
+    return value
+
+
 class OutputError(ValueError):
     """An output file that cannot be written, found before any work is done."""
 

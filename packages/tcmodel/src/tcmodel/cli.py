@@ -11,7 +11,14 @@ import json
 import sys
 from pathlib import Path
 
-from .arguments import OutputError, check_writable, device_name, device_or_auto, positive_int
+from .arguments import (
+    OutputError,
+    check_writable,
+    device_name,
+    device_or_auto,
+    positive_int,
+    score_threshold,
+)
 from .config import (
     GEOMETRIES,
     PRESETS,
@@ -248,6 +255,14 @@ def _add_refit(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
+        "--keep-above",
+        type=score_threshold,
+        default=0.0,
+        metavar="T",
+        help="keep the epoch of the best validation ATS-T(T): 0 (the default) keeps the best "
+        "ATS, 0.9 a surer epoch (issue 13's recipe)",
+    )
+    p.add_argument(
         "--ends",
         action="store_true",
         help="the terms read each part's width, height and slant at its two ends too "
@@ -273,6 +288,7 @@ def _refit(args: argparse.Namespace) -> int:
         args.out,
         epochs=args.epochs,
         seed=args.seed,
+        keep_above=args.keep_above,
         progress=args.progress,
         ends=args.ends,
     )
@@ -281,8 +297,9 @@ def _refit(args: argparse.Namespace) -> int:
     kept = "the model's own terms kept" if best == 0 else f"epoch {best} of {args.epochs}"
     own = "none" if start is None else f"{start:.3f}"
     print(
-        f"{args.out}: validation ATS (labels' boxes) {summary['val_ats']:.3f}, {kept} (the "
-        f"model's own terms {own}, none {summary['val_ats_without_terms']:.3f})"
+        f"{args.out}: validation ATS (labels' boxes) {summary['val_ats']:.3f}, ATS-T(0.9) "
+        f"{summary['val_ats_t0.9']:.3f}, {kept} by its {summary['kept_by']} (the model's own "
+        f"terms' ATS {own}, none {summary['val_ats_without_terms']:.3f})"
     )
     return 0
 

@@ -242,20 +242,25 @@ def fit(
     seed: int = 0,
     start: Terms | None = None,
     progress: bool = False,
+    keep_above: float = 0.0,
 ) -> tuple[Terms, dict[str, Any]]:
     """New terms fitted on `train` (the pair's softmax loss and the family classifiers' loss),
-    the epoch of the best validation ATS kept; `start` (the model's own terms) is kept instead
-    where no epoch beats it on `val`. Returns the terms and the fit's history."""
+    the epoch of the best validation ATS-T(`keep_above`) kept (0: ATS; 0.9 keeps a later, surer
+    epoch where that is what counts); `start` (the model's own terms) is kept instead where no
+    epoch beats it on `val`. Returns the terms and the fit's history."""
+    if not 0.0 <= keep_above < 1.0:
+        raise ValueError(f"keep_above is a score threshold in [0, 1); got {keep_above}")
     torch.manual_seed(seed)
     terms = Terms.new(cfg)
     best, best_state = -1.0, None
     if start is not None:
-        best, best_state = ats(start, val), _copy(start.state_dict())
+        best, best_state = ats(start, val, keep_above), _copy(start.state_dict())
     history: dict[str, Any] = {
-        "start_val_ats": best if start is not None else None,
+        "start_val_ats": ats(start, val) if start is not None else None,
         "val_ats_by_epoch": [],
         f"val_ats_t{CONFIDENT}_by_epoch": [],
         "best_epoch": 0,
+        "kept_by": f"ATS-T({keep_above:g})" if keep_above else "ATS",
     }
     # fused: one kernel a step for all the terms' tensors, where the loop over them took a sixth
     # of an epoch's time on an Intel Xeon (on an AMD EPYC, within the epochs' noise)
@@ -270,11 +275,11 @@ def fit(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-        v, sure = ats_above(terms, val, [0.0, CONFIDENT])
+        v, sure, score = ats_above(terms, val, [0.0, CONFIDENT, keep_above])
         history["val_ats_by_epoch"].append(v)
         history[f"val_ats_t{CONFIDENT}_by_epoch"].append(sure)
-        if v > best:
-            best, best_state, history["best_epoch"] = v, _copy(terms.state_dict()), epoch + 1
+        if score > best:
+            best, best_state, history["best_epoch"] = score, _copy(terms.state_dict()), epoch + 1
     if best_state is None:
         raise RefitError("no epochs to fit and no terms of the model's to keep")
     terms.load_state_dict(best_state)
@@ -304,10 +309,12 @@ def refit(
     seed: int = 0,
     progress: bool = False,
     ends: bool = False,
+    keep_above: float = 0.0,
 ) -> dict[str, Any]:
     """Record the model of `ckpt` on both sets, fit its two terms (with `ends`, on the parts'
-    end sizes too), save the model with them to `out` (with the checkpoint's training record,
-    and how the terms were fitted); the summary."""
+    end sizes too; the epoch of the best validation ATS-T(`keep_above`) kept, as `fit`), save
+    the model with them to `out` (with the checkpoint's training record, and how the terms were
+    fitted); the summary."""
     saved = read_checkpoint(ckpt)
     model = with_both_terms(saved, ends)
     train, val = record(model, train_samples, progress), record(model, val_samples, progress)
@@ -316,7 +323,9 @@ def refit(
     was = saved["config"]
     if was.pair_size and was.pair_family and was.pair_ends == cfg.pair_ends:  # its own, to beat
         own = Terms(model.pair_size, model.pair_family)
-    terms, history = fit(cfg, train, val, epochs=epochs, seed=seed, start=own, progress=progress)
+    terms, history = fit(
+        cfg, train, val, epochs, seed=seed, start=own, progress=progress, keep_above=keep_above
+    )
     summary = {
         "ckpt": str(ckpt),
         "train_samples": len(train),
@@ -331,8 +340,9 @@ def refit(
     how = (
         f"tcmodel refit: the pairs' size and family terms{read} fitted on the recorded outputs of "
         f"{len(train)} training samples, {epochs} epochs, seed {seed}, the best of "
-        f"{len(val)} validation samples kept (epoch {history['best_epoch']}, ATS "
-        f"{history['val_ats']:.3f})"
+        f"{len(val)} validation samples' {history['kept_by']} kept (epoch "
+        f"{history['best_epoch']}, ATS {history['val_ats']:.3f}, ATS-T({CONFIDENT}) "
+        f"{history[f'val_ats_t{CONFIDENT}']:.3f})"
     )
     save_with_terms(out, saved, model, terms, how)
     return summary
