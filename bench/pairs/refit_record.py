@@ -5,7 +5,8 @@ more samples, or with other settings, can be measured without recording the mode
         --shards data/train --samples 10000 --out train_a.pt [--ends]
     .venv/bin/python bench/pairs/refit_record.py fit --ckpt RUN/last.pt \
         --train train_a.pt train_b.pt [--samples N] --val val_fit.pt [--epochs 35] \
-        [--seeds 0 1 2] [--batch 32] [--lr 1e-3] [--save refit.pt] [--no-ends]
+        [--seeds 0 1 2] [--batch 32] [--lr 1e-3] [--save refit.pt] [--no-ends] \
+        [--keep-above 0.9]
 
 `record --ends` records the parts' end sizes beside their sizes (`ModelConfig.pair_ends`), and
 `fit` fits terms that read them on such a record, or without them with `--no-ends` (without
@@ -107,6 +108,9 @@ def main() -> None:
     f.add_argument("--batch", type=int, default=32)
     f.add_argument("--lr", type=float, default=1e-3)
     f.add_argument("--save", type=Path, default=None)
+    f.add_argument(
+        "--keep-above", type=float, default=0.0, help="keep the best validation ATS-T(T) (0: ATS)"
+    )
     f.add_argument("--no-ends", action="store_true", help="leave a record's end sizes unread")
     f.add_argument("--no-slant", action="store_true", help="and of them the ends' slants")
     a = p.parse_args()
@@ -136,7 +140,17 @@ def main() -> None:
     model = with_both_terms(saved, ends)
     fits = []
     for seed in a.seeds:
-        terms, history = fit(model.cfg, train, val, a.epochs, a.batch, a.lr, seed, progress=True)
+        terms, history = fit(
+            model.cfg,
+            train,
+            val,
+            a.epochs,
+            a.batch,
+            a.lr,
+            seed,
+            progress=True,
+            keep_above=a.keep_above,
+        )
         fits.append(terms)
         print(
             json.dumps(
@@ -146,6 +160,7 @@ def main() -> None:
                     "slant": ends and not a.no_slant,
                     "seed": seed,
                     "best_epoch": history["best_epoch"],
+                    "kept_by": history["kept_by"],
                     "val_ats": history["val_ats"],
                     f"val_ats_t{CONFIDENT}": history[f"val_ats_t{CONFIDENT}"],
                     "val_ats_by_epoch": [round(v, 4) for v in history["val_ats_by_epoch"]],

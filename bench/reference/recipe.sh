@@ -27,9 +27,12 @@ REF=${REF:-runs/reference}
 STEPS=${STEPS:-6000}
 TRAIN_N=${TRAIN_N:-10000}
 # the samples the refit records: the training set's, then sets of 10,000 more (`data` makes
-# them) where REFIT_N is larger; the issue-13 recipe is STEPS=4000 REFIT_N=40000 (docs/model.md,
-# "Fewer steps, more samples for the refit")
+# them) where REFIT_N is larger; the issue-13 recipe is STEPS=4000 REFIT_N=60000 REFIT_EPOCHS=50
+# REFIT_KEEP=0.9, 1.8 CPU-hours on a 2-core machine (docs/model.md, "The recipe timed on one
+# machine")
 REFIT_N=${REFIT_N:-10000}
+# the fit keeps its epoch of the best validation ATS-T(REFIT_KEEP); 0, ATS
+REFIT_KEEP=${REFIT_KEEP:-0}
 MORE_SETS=$(((REFIT_N - TRAIN_N + 9999) / 10000))
 if [ "$MORE_SETS" -gt 9 ]; then
     # seeds 20000 and up are the validation and test sets'
@@ -129,7 +132,8 @@ refit)
     for v in $VARIANTS; do
         OMP_NUM_THREADS=1 "$BIN/tcmodel" refit --ckpt "$REF/$v/last.pt" --shards "${shards[@]}" \
             --val "$REF/data/val_fit" --out "$REF/$v/refit.pt" --samples "$REFIT_N" \
-            --epochs "${REFIT_EPOCHS:-35}" --no-progress > "$REF/$v.refit.log" 2>&1 &
+            --epochs "${REFIT_EPOCHS:-35}" --keep-above "$REFIT_KEEP" --no-progress \
+            > "$REF/$v.refit.log" 2>&1 &
     done
     wait_all
     ;;
