@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import torch
+from tcmodel.arguments import score_threshold
 from tcmodel.checkpoint import read_checkpoint
 from tcmodel.config import REFIT_EPOCHS
 from tcmodel.evaluate import iter_samples
@@ -109,7 +110,10 @@ def main() -> None:
     f.add_argument("--lr", type=float, default=1e-3)
     f.add_argument("--save", type=Path, default=None)
     f.add_argument(
-        "--keep-above", type=float, default=0.0, help="keep the best validation ATS-T(T) (0: ATS)"
+        "--keep-above",
+        type=score_threshold,
+        default=0.0,
+        help="keep the best validation ATS-T(T) (0: ATS)",
     )
     f.add_argument("--no-ends", action="store_true", help="leave a record's end sizes unread")
     f.add_argument("--no-slant", action="store_true", help="and of them the ends' slants")

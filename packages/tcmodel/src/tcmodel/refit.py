@@ -248,15 +248,15 @@ def fit(
     the epoch of the best validation ATS-T(`keep_above`) kept (0: ATS; 0.9 keeps a later, surer
     epoch where that is what counts); `start` (the model's own terms) is kept instead where no
     epoch beats it on `val`. Returns the terms and the fit's history."""
-    if not 0.0 <= keep_above < 1.0:
-        raise ValueError(f"keep_above is a score threshold in [0, 1); got {keep_above}")
+    check_keep_above(keep_above)
     torch.manual_seed(seed)
     terms = Terms.new(cfg)
-    best, best_state = -1.0, None
-    if start is not None:
-        best, best_state = ats(start, val, keep_above), _copy(start.state_dict())
+    best, best_state, start_ats = -1.0, None, None
+    if start is not None:  # one pass for both of its scores
+        start_ats, best = ats_above(start, val, [0.0, keep_above])
+        best_state = _copy(start.state_dict())
     history: dict[str, Any] = {
-        "start_val_ats": ats(start, val) if start is not None else None,
+        "start_val_ats": start_ats,
         "val_ats_by_epoch": [],
         f"val_ats_t{CONFIDENT}_by_epoch": [],
         "best_epoch": 0,
@@ -287,6 +287,12 @@ def fit(
     return terms, history
 
 
+def check_keep_above(keep_above: float) -> None:
+    """The fit keeps its epoch by ATS-T(`keep_above`): a softmax threshold, in [0, 1)."""
+    if not 0.0 <= keep_above < 1.0:
+        raise ValueError(f"keep_above is a score threshold in [0, 1); got {keep_above}")
+
+
 def _rows(start: Tensor, segments: Tensor) -> Tensor:
     """The rows of some segments (indices into `start`'s), end to end, in their order."""
     first, lengths = start[segments], start[segments + 1] - start[segments]
@@ -315,6 +321,7 @@ def refit(
     end sizes too; the epoch of the best validation ATS-T(`keep_above`) kept, as `fit`), save
     the model with them to `out` (with the checkpoint's training record, and how the terms were
     fitted); the summary."""
+    check_keep_above(keep_above)  # before the record, not after it
     saved = read_checkpoint(ckpt)
     model = with_both_terms(saved, ends)
     train, val = record(model, train_samples, progress), record(model, val_samples, progress)
