@@ -5,6 +5,7 @@
 #   bench/reference/recipe.sh data            # train 10,000 (TRAIN_N=...) / val 100 / test 500
 #                                             # (and sets of 10,000 more for REFIT_N > TRAIN_N)
 #   bench/reference/recipe.sh train           # the four variants at once, one thread each
+#                                             # (training seed SEED=0; the data's seeds stay)
 #   bench/reference/recipe.sh train --resume  # continue them (add steps with STEPS=...)
 #   bench/reference/recipe.sh seeds           # TC-GRCNN(SR) with seeds 0, 1, 2 (SEED_STEPS)
 #   bench/reference/recipe.sh eval            # Table I  -> $REF/table1{,_gt}.{json,md}
@@ -41,6 +42,8 @@ if [ "$MORE_SETS" -gt 9 ]; then
 fi
 MORE_SEEDS=$(seq 11000 1000 $((10000 + 1000 * MORE_SETS)))
 VARIANTS=${VARIANTS:-"tc-rcnn-or tc-rcnn-sr tc-grcnn-or tc-grcnn-sr"}
+# the variants' training seed: the model's initial weights and the order of its samples
+SEED=${SEED:-0}
 # the seed study trains TC-GRCNN(SR) anew with each seed for SEED_STEPS, shorter than the
 # variants' runs on a 2-core machine; seed 0 is trained again so that all three stop alike
 SEEDS=${SEEDS:-"0 1 2"}
@@ -80,7 +83,7 @@ train)
     # machine, and the four finish together
     for v in $VARIANTS; do
         OMP_NUM_THREADS=1 "$BIN/tcmodel" train --shards "$REF/data/train" --out "$REF/$v" \
-            --variant "$v" --seed 0 "${TRAIN[@]}" "$@" > "$REF/$v.log" 2>&1 &
+            --variant "$v" --seed "$SEED" "${TRAIN[@]}" "$@" > "$REF/$v.log" 2>&1 &
     done
     wait_all
     ;;
